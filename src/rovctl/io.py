@@ -33,14 +33,76 @@ __all__ = [
     "read_csv_table",
     "to_jsonable",
     "dump_toml",
+    "check_output_dir",
+    "check_output_file",
+    "check_input_file",
 ]
+
+
+def _nearest_existing(path: Path) -> Path:
+    """``path`` itself or its closest ancestor that exists."""
+    p = path.absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def _probe_writable(folder: Path, path: Path, key: str) -> None:
+    """Raise unless a file can be created in the existing folder ``folder`` (a real probe: root
+    passes every ``os.access`` check, but not a read-only file system)."""
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".rovctl-probe.", dir=folder)
+    except OSError as exc:
+        raise InputError(f"cannot write there ({exc.strerror or exc})", path, key) from None
+    os.close(fd)
+    os.unlink(tmp)
+
+
+def check_output_dir(path, key: str = "--out") -> Path:
+    """Check, before any work, that ``path`` can be (or already is) a writable output folder.
+
+    Nothing is created. Raises :class:`InputError` naming the path and ``key`` when ``path`` is an
+    existing file, lies below a file, or cannot be written to.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError("exists and is not a folder", path, key)
+    base = _nearest_existing(path)
+    if not base.is_dir():
+        raise InputError(f"lies below {str(base)!r}, which is a file, not a folder", path, key)
+    _probe_writable(base, path, key)
+    return path
+
+
+def check_output_file(path, key: str) -> Path:
+    """Check, before any work, that the file ``path`` can be written (atomically, beside itself)."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError("is a folder, expected a file name", path, key)
+    base = _nearest_existing(path.parent)
+    if not base.is_dir():
+        raise InputError(f"lies below {str(base)!r}, which is a file, not a folder", path, key)
+    _probe_writable(base, path, key)
+    return path
+
+
+def check_input_file(path, key: str | None = None) -> Path:
+    """An existing, readable regular file, or :class:`InputError` saying which of those it is not."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError("is a folder, expected a file", path, key)
+    if not path.exists():
+        raise InputError("file not found", path, key)
+    if not path.is_file():
+        raise InputError("is not a regular file", path, key)
+    if not os.access(path, os.R_OK):
+        raise InputError("cannot be read (permission denied)", path, key)
+    return path
 
 
 def read_toml(path) -> dict:
     """Read a TOML file, raising :class:`InputError` with the file name on any problem."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError("file not found", path)
+    path = check_input_file(path)
     try:
         with path.open("rb") as fh:
             return tomllib.load(fh)

@@ -18,7 +18,15 @@ from matplotlib.figure import Figure
 from .io import atomic_write
 from .params import DOF_NAMES, ETA_NAMES, NU_NAMES
 
-__all__ = ["plot_dof_panels", "dof_panels_figure", "figure_png_bytes", "save_figure"]
+__all__ = ["plot_dof_panels", "dof_panels_figure", "figure_png_bytes", "save_figure", "literal"]
+
+
+def literal(text) -> str:
+    """A user's string (a scenario or campaign name, a file name) made safe to show in a figure:
+    matplotlib reads ``$…$`` as mathtext, so a name such as ``"bad $\\frac{$ x"`` would raise while
+    the figure is drawn, after all the work is done. Dollar signs are escaped; nothing else is."""
+    return str(text).replace("$", r"\$")
+
 
 #: states whose unit is rad (η angles) or rad/s (ν rates); plotted in degrees
 _ANGLE_STATES = frozenset({3, 4, 5, 9, 10, 11})
