@@ -157,7 +157,9 @@ def test_vessel_file_extends_a_base(tmp_path, params):
         assert np.array_equal(getattr(auv, f), getattr(params, f)), f
     assert [s.name for s in auv.sonars] == [s.name for s in params.sonars]
     bad = tmp_path / "bad.toml"
-    bad.write_text(f'[vessel]\nextends = "{root / "models" / "minerva.toml"}"\nwithout_thrusters = ["bow"]\n'
+    # the base must sit in the extending file's folder (vessel extends is confined like scenario extends)
+    (tmp_path / "minerva.toml").write_bytes((root / "models" / "minerva.toml").read_bytes())
+    bad.write_text('[vessel]\nextends = "minerva.toml"\nwithout_thrusters = ["bow"]\n'
                    'name = "x"\n')
     with pytest.raises(InputError, match="vessel.without_thrusters"):
         load_vessel(bad)

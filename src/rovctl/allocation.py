@@ -36,6 +36,7 @@ own coefficients — unequal forces for equal and opposite commands (thesis §5.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Mapping
 
@@ -59,6 +60,7 @@ __all__ = [
     "METHODS",
     "DEFAULT_DOF_WEIGHTS",
     "SLACK_SCALE",
+    "BEYOND_REACH",
     "AllocationResult",
     "AllocationConfig",
     "Allocator",
@@ -81,6 +83,13 @@ DEFAULT_DOF_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 0.01, 1.0)
 SLACK_SCALE = 1.0e6
 
 _SAT_RTOL = 1e-6  # a force within this fraction of its range of a bound counts as saturated
+
+#: a demand whose largest component exceeds this multiple of the largest |τ_j| the force box can
+#: give is scaled down along its own direction before it is allocated. Far beyond reach the QP's
+#: slack term (q‖s‖² with ‖s‖ ≈ ‖τ‖) swamps OSQP's tolerances: at 10¹⁶ N it returned a *reversed*
+#: surge force as "solved". At 10³ × reach the allocation already sits on the attainable set's face
+#: in the demanded direction (within 0.1 % of the linprog maximum), so scaling loses nothing.
+BEYOND_REACH = 1.0e3
 
 
 @dataclass(frozen=True)
@@ -113,6 +122,10 @@ class AllocationResult:
         True if the QP did not solve and the clipped weighted pseudo-inverse was returned.
     iterations : int
         OSQP iterations (0 for the closed-form methods).
+    beyond_reach : bool
+        True if the demand was more than :data:`BEYOND_REACH` times what the thrusters can give and
+        was scaled down along its own direction before allocation (``tau_demand`` and
+        ``tau_unallocated`` still refer to the demand as given).
     """
 
     u: np.ndarray
@@ -127,6 +140,7 @@ class AllocationResult:
     status: str = "direct"
     fallback: bool = False
     iterations: int = 0
+    beyond_reach: bool = False
 
     def as_dict(self, names=None) -> dict:
         """Plain-list form for JSON (``names``: thruster names, added as ``thrusters``)."""
@@ -143,6 +157,7 @@ class AllocationResult:
             "status": self.status,
             "fallback": self.fallback,
             "iterations": self.iterations,
+            "beyond_reach": self.beyond_reach,
         }
         if names is not None:
             d = {"thrusters": list(names), **d}
@@ -358,6 +373,8 @@ class Allocator:
             raise InputError(f"dt must be a positive number of seconds, got {dt}", key="dt")
         self.dt = dt
         self._u_min_nominal, self._u_max_nominal = force_bounds(params)
+        # the largest |τ_j| the force box gives in any DOF (the scale of "beyond reach")
+        self._reach = float(np.max(np.abs(T) @ np.maximum(np.abs(self._u_min_nominal), np.abs(self._u_max_nominal))))
         self._sat_tol = _SAT_RTOL * np.maximum(self._u_max_nominal - self._u_min_nominal, 1e-12)
         # (h_forward, h_reverse) used to command rpm, and the thrusters' own (true) ones
         hf, hr = mapping_coefficients(params, self.mapping or None)
@@ -430,11 +447,17 @@ class Allocator:
         if not np.isfinite(tau.sum()):  # one reduction instead of an elementwise test
             raise InputError(f"tau must be 6 finite numbers, got {tau.tolist()}", key="tau")
         lo, hi, rate_on = self._bounds(u_prev, dt)
-        u, status, fallback, iters = self._solve(tau, lo, hi)
+        peak = float(np.max(np.abs(tau)))
+        beyond = peak > BEYOND_REACH * self._reach
+        # far beyond reach: allocate the same direction at BEYOND_REACH × reach (see BEYOND_REACH)
+        u, status, fallback, iters = self._solve(tau * (BEYOND_REACH * self._reach / peak) if beyond else tau, lo, hi)
         # the solver meets the bounds to its tolerance; make them exact
         u = np.minimum(np.maximum(u, lo), hi)
         self.u_last = u
-        return self._result(tau, u, lo, hi, rate_on, status, fallback, iters)
+        result = self._result(tau, u, lo, hi, rate_on, status, fallback, iters)
+        if beyond:
+            result = dataclasses.replace(result, beyond_reach=True)
+        return result
 
     def _solve(self, tau, lo, hi):  # pragma: no cover - abstract
         raise NotImplementedError

@@ -89,8 +89,22 @@ go to ``DIR/timings.csv`` instead, so that results.csv depends only on the campa
 After every run the whole file is rewritten, rows sorted by ``run_id``, to a temporary file and
 renamed into place, so a kill at any point leaves the previous complete file; values are written
 with ``repr`` and re-read as text, so a resumed campaign ends with a file identical to an
-uninterrupted one. ``DIR/campaign.json`` fingerprints the campaign (base seed, dimensions, fixed
-overrides, scenario text) so that results of a different campaign are never mixed in.
+uninterrupted one.
+
+``DIR/campaign.json`` fingerprints the campaign so that results of a different campaign, or of the
+same campaign on different inputs, are never mixed in one results.csv. It holds a hash of the
+settings (base seed, dimensions, ``[fixed]`` overrides, the base scenario's path) and the SHA-256 of
+every file a run reads — the union of :attr:`rovctl.scenario.Scenario.input_files` over the runs'
+loaded scenarios: the scenario and its ``extends`` chain, the vessel file(s) and their chains, the
+NMPC set-up, a seabed grid, a θ̂ file — by path relative to the campaign file's folder. A resumed
+campaign whose settings differ, or any of whose recorded files is gone or has other bytes, stops
+with one line naming what changed (exit code 2) before anything runs or is written: use a new
+``--out``. Files that only the new runs read (a larger ``--runs``) are added to the record. With a
+run function of your own (``run_fn``), which rovctl cannot look into, only the base scenario's
+bytes are recorded.
+
+At most :data:`MAX_RUNS` runs: the run specifications are made one at a time from the run id (never
+a list of all of them), and at most a few runs per worker are in flight on Dask at once.
 ``DIR/summary.json``: success rate, metric statistics, the worst runs with their seeds and
 overrides to re-run them; ``DIR/success.png``, ``DIR/metrics.png``, ``DIR/worst.png``.
 """
@@ -102,27 +116,32 @@ import csv
 import fnmatch
 import hashlib
 import io
+import itertools
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
 
 from .errors import InputError
-from .io import atomic_write, read_toml, write_json
+from .io import atomic_write, check_input_file, check_output_dir, read_toml, write_json
 
 __all__ = [
     "DIMENSIONS",
+    "MAX_RUNS",
     "SCHEDULER_TIMEOUT",
     "Campaign",
     "Dimension",
     "RunSpec",
     "load_campaign",
     "parse_campaign",
+    "run_spec",
+    "iter_run_specs",
     "run_specs",
     "run_campaign",
     "read_results",
@@ -130,20 +149,28 @@ __all__ = [
     "plot_campaign",
 ]
 
-#: campaign dimension → (override key path, value type, lower bound, upper bound)
-DIMENSIONS: dict[str, tuple[tuple[str, ...], type, float, float]] = {
-    "parameter_error": (("plant", "parameter_error"), float, 0.0, 0.95),
-    "current_speed": (("current", "speed"), float, 0.0, math.inf),
-    "current_direction_deg": (("current", "direction_deg"), float, -math.inf, math.inf),
-    "sonar_noise_std": (("sensors", "sonar", "noise_std"), float, 0.0, math.inf),
-    "sonar_dropout_probability": (("sensors", "sonar", "dropout_probability"), float, 0.0, 1.0),
-    "lateral_failure": (("faults", "lateral_failure_time"), bool, 0.0, 1.0),
-    "lateral_failure_time": (("faults", "lateral_failure_time"), float, 0.0, math.inf),
-    "controller": (("controller", "type"), str, 0.0, 0.0),
+#: campaign dimension → (override key path, value type); the bounds of a value are those the
+#: scenario schema declares for that key (:func:`rovctl.scenario.scenario_field`)
+DIMENSIONS: dict[str, tuple[tuple[str, ...], type]] = {
+    "parameter_error": (("plant", "parameter_error"), float),
+    "current_speed": (("current", "speed"), float),
+    "current_direction_deg": (("current", "direction_deg"), float),
+    "sonar_noise_std": (("sensors", "sonar", "noise_std"), float),
+    "sonar_dropout_probability": (("sensors", "sonar", "dropout_probability"), float),
+    "lateral_failure": (("faults", "lateral_failure_time"), bool),
+    "lateral_failure_time": (("faults", "lateral_failure_time"), float),
+    "controller": (("controller", "type"), str),
 }
 _DEFAULT_FAILURE_TIME = 300.0
 #: how long to try to reach a --scheduler before giving up
 SCHEDULER_TIMEOUT = "10s"
+#: the most runs one campaign may have: results.csv is held in memory and rewritten after every
+#: run, so a bigger study is several campaigns (different seeds or --out folders)
+MAX_RUNS = 100_000
+#: runs in flight per Dask worker thread (the rest are submitted as earlier ones finish)
+_IN_FLIGHT_PER_THREAD = 2
+#: version of campaign.json's layout (2: per-file hashes of every input file)
+_META_FORMAT = 2
 _BASE_COLUMNS = ("run_id", "seed")
 _STATUS_COLUMNS = ("status", "error")
 _CAMPAIGN_KEYS = {"name": False, "scenario": True, "runs": True, "seed": True, "description": False, "timing_metrics": False}
@@ -223,20 +250,27 @@ class Campaign:
         return k
 
     def fingerprint(self) -> str:
-        """Hash of everything that decides a run's inputs (not ``runs`` nor the summary settings)."""
-        scen = self.scenario.read_bytes() if self.scenario.is_file() else b""
+        """Hash of the settings that decide a run's inputs: base seed, dimensions, ``[fixed]`` and
+        which base scenario (its path relative to the campaign file), not ``runs`` nor the summary
+        settings. The bytes of the files the runs read are recorded file by file beside it
+        (campaign.json ``input_files``, see :func:`run_campaign`)."""
         blob = json.dumps(
             {
+                "format": _META_FORMAT,
                 "seed": self.seed,
                 "dimensions": [d.to_jsonable() for d in self.dimensions],
                 "fixed": self.fixed,
-                "scenario_name": self.scenario.name,
-                "scenario_sha256": hashlib.sha256(scen).hexdigest(),
+                "scenario": self.relative(self.scenario),
             },
             sort_keys=True,
             default=str,
         )
         return hashlib.sha256(blob.encode()).hexdigest()
+
+    def relative(self, path) -> str:
+        """``path`` relative to the campaign file's folder (how campaign.json names input files, so
+        that a project moved as a whole keeps its record)."""
+        return Path(os.path.relpath(Path(path).resolve(), self.source.resolve().parent)).as_posix()
 
 
 @dataclass(frozen=True)
@@ -258,21 +292,23 @@ def _is_number(v) -> bool:
 
 
 def _check_value(name: str, v, src, key: str):
-    """Type and range check of one value of dimension ``name``."""
-    _, typ, lo, hi = DIMENSIONS[name]
-    if typ is bool:
-        if not isinstance(v, bool):
-            raise InputError(f"must be true or false, got {v!r}", src, key)
-        return v
-    if typ is str:
-        if not isinstance(v, str) or not v.strip():
-            raise InputError(f"must be a non-empty string, got {v!r}", src, key)
-        return v
+    """Type and range check of one value of dimension ``name``: the scenario's own declaration of
+    the key the dimension sets (:func:`rovctl.scenario.scenario_field`), one schema for both."""
+    from .config import Field
+    from .scenario import scenario_field  # noqa: PLC0415 - the scenario schema, imported where used
+
+    path, typ = DIMENSIONS[name][:2]
+    f = Field("boolean") if typ is bool else scenario_field(path)
+    if f.kind != "number":
+        return f.check(v, src, key)
     if not _is_number(v):
         raise InputError(f"must be a finite number, got {v!r}", src, key)
     v = float(v)
-    if v < lo or v > hi:
-        rng = f"[{lo:g}, {hi:g}]" if math.isfinite(hi) else f"≥ {lo:g}"
+    lo = -math.inf if f.min is None else f.min
+    hi = math.inf if f.max is None else f.max
+    if v < lo or v > hi or (f.min_open and v == lo) or (f.max_open and v == hi):
+        rng = (f"[{lo:g}, {hi:g}]" if math.isfinite(hi) and math.isfinite(lo) else
+               f"≥ {lo:g}" if math.isfinite(lo) else f"≤ {hi:g}")
         raise InputError(f"must be in {rng}, got {v:g}", src, key)
     return v
 
@@ -320,6 +356,19 @@ def _check_table(d, src, where: str, allowed) -> None:
             raise InputError(f"unknown key (allowed: {', '.join(sorted(allowed))})", src, f"{where}.{k}" if where else k)
 
 
+def _check_no_nan(value, src, key: str) -> None:
+    """No scenario key takes NaN: refuse it here, naming the campaign's key (±inf is left to the
+    scenario's own checks, where e.g. ``plant.tau_max`` may be inf)."""
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            _check_no_nan(v, src, f"{key}.{k}")
+    elif isinstance(value, list):
+        for v in value:
+            _check_no_nan(v, src, key)
+    elif isinstance(value, float) and math.isnan(value):
+        raise InputError("must be a number, got nan", src, key)
+
+
 def parse_campaign(data: Mapping, source) -> Campaign:
     """Validate a parsed campaign file.
 
@@ -342,9 +391,12 @@ def parse_campaign(data: Mapping, source) -> Campaign:
     runs, seed = camp["runs"], camp["seed"]
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
         raise InputError(f"must be a positive integer, got {runs!r}", src, "campaign.runs")
+    if runs > MAX_RUNS:
+        raise InputError(f"at most {MAX_RUNS} runs in one campaign, got {runs}; split the study into several "
+                         "campaigns (other seeds, other --out folders)", src, "campaign.runs")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise InputError(f"must be a non-negative integer, got {seed!r}", src, "campaign.seed")
-    if not isinstance(camp["scenario"], str) or not camp["scenario"].strip():
+    if not isinstance(camp["scenario"], str) or not camp["scenario"].strip() or "\x00" in camp["scenario"]:
         raise InputError("must be a path (relative to the campaign file)", src, "campaign.scenario")
     scenario = (src.parent / camp["scenario"]).resolve()
     name = camp.get("name", src.stem)
@@ -363,6 +415,7 @@ def parse_campaign(data: Mapping, source) -> Campaign:
     fixed = data.get("fixed", {})
     if not isinstance(fixed, Mapping):
         raise InputError("must be a table of overrides", src, "fixed")
+    _check_no_nan(fixed, src, "fixed")
 
     summ = data.get("summary", {})
     _check_table(summ, src, "summary", _SUMMARY_KEYS)
@@ -427,45 +480,62 @@ def _seeds(base_seed: int, sample_id: int) -> tuple[int, np.random.Generator]:
     return run_seed, rng
 
 
-def run_specs(campaign: Campaign, max_runs: int | None = None) -> list[RunSpec]:
-    """The campaign's runs (the first ``max_runs`` of them), each with its seed and overrides."""
-    n = campaign.runs if max_runs is None else min(campaign.runs, max_runs)
+def _planned(campaign: Campaign, max_runs: int | None = None) -> int:
+    """How many runs an invocation covers: the campaign's, or its first ``max_runs``."""
+    return campaign.runs if max_runs is None else min(campaign.runs, max_runs)
+
+
+def run_spec(campaign: Campaign, run_id: int) -> RunSpec:
+    """Run ``run_id`` of the campaign: its seed, sampled values and overrides.
+
+    It depends only on the campaign and ``run_id`` (see *Seeds* in the module docstring), so specs
+    are made one at a time, when needed, never as a list of every run.
+    """
+    if not 0 <= run_id < campaign.runs:
+        raise ValueError(f"run_id {run_id} outside the campaign's {campaign.runs} runs")
     k = campaign.group_size
     each = [d for d in campaign.dimensions if d.kind == "each"]
-    specs = []
-    for run_id in range(n):
-        sample_id, combo = divmod(run_id, k)
-        seed, rng = _seeds(campaign.seed, sample_id)
-        # the combination index in mixed radix over the `each` dimensions, first dimension slowest
-        picks = {}
-        rem = combo
-        for d in reversed(each):
-            rem, j = divmod(rem, len(d.values))
-            picks[d.name] = d.values[j]
-        values = {}
-        for d in campaign.dimensions:
-            if d.kind == "constant":
-                v = d.values[0]
-            elif d.kind == "uniform":
-                v = float(rng.uniform(d.low, d.high))
-            elif d.kind == "choices":
-                v = d.values[int(rng.integers(len(d.values)))]
-            elif d.kind == "probability":
-                v = bool(rng.random() < d.low)
-            else:
-                v = picks[d.name]
-            values[d.name] = v
-        overrides = copy.deepcopy(dict(campaign.fixed))
-        for name, v in values.items():
-            if name == "lateral_failure_time":
-                continue
-            if name == "lateral_failure":
-                if not v:
-                    continue  # no failure injected: the scenario's own [faults] stay as they are
-                v = values.get("lateral_failure_time", _DEFAULT_FAILURE_TIME)
-            _set_path(overrides, DIMENSIONS[name][0], v)
-        specs.append(RunSpec(run_id, seed, values, overrides))
-    return specs
+    sample_id, combo = divmod(run_id, k)
+    seed, rng = _seeds(campaign.seed, sample_id)
+    # the combination index in mixed radix over the `each` dimensions, first dimension slowest
+    picks = {}
+    rem = combo
+    for d in reversed(each):
+        rem, j = divmod(rem, len(d.values))
+        picks[d.name] = d.values[j]
+    values = {}
+    for d in campaign.dimensions:
+        if d.kind == "constant":
+            v = d.values[0]
+        elif d.kind == "uniform":
+            v = float(rng.uniform(d.low, d.high))
+        elif d.kind == "choices":
+            v = d.values[int(rng.integers(len(d.values)))]
+        elif d.kind == "probability":
+            v = bool(rng.random() < d.low)
+        else:
+            v = picks[d.name]
+        values[d.name] = v
+    overrides = copy.deepcopy(dict(campaign.fixed))
+    for name, v in values.items():
+        if name == "lateral_failure_time":
+            continue
+        if name == "lateral_failure":
+            if not v:
+                continue  # no failure injected: the scenario's own [faults] stay as they are
+            v = values.get("lateral_failure_time", _DEFAULT_FAILURE_TIME)
+        _set_path(overrides, DIMENSIONS[name][0], v)
+    return RunSpec(run_id, seed, values, overrides)
+
+
+def iter_run_specs(campaign: Campaign, max_runs: int | None = None) -> Iterator[RunSpec]:
+    """The campaign's runs (the first ``max_runs`` of them), one at a time."""
+    return (run_spec(campaign, run_id) for run_id in range(_planned(campaign, max_runs)))
+
+
+def run_specs(campaign: Campaign, max_runs: int | None = None) -> list[RunSpec]:
+    """The campaign's runs (the first ``max_runs`` of them) as a list (at most :data:`MAX_RUNS`)."""
+    return list(iter_run_specs(campaign, max_runs))
 
 
 # --------------------------------------------------------------------------------------------
@@ -478,11 +548,15 @@ def _default_run_fn(scenario_path: str, overrides: dict, seed: int) -> dict:
     return run_sampled(scenario_path, overrides, seed)
 
 
-def _validate_default(scenario_path, overrides: dict) -> None:
-    """Load (not run) the scenario a default run would fly: InputError if any key is bad."""
+def _validate_default(scenario_path, overrides: dict):
+    """Load (not run) the scenario a default run would fly: InputError if any key is bad.
+
+    Returns the loaded :class:`~rovctl.scenario.Scenario` (its ``input_files`` are the files the
+    run will read).
+    """
     from .scenario import load_scenario  # noqa: PLC0415
 
-    load_scenario(scenario_path, overrides=overrides)
+    return load_scenario(scenario_path, overrides=overrides)
 
 
 _DEFAULT_RUN_FN = _default_run_fn  # the simulation itself (tests may stand in another)
@@ -552,17 +626,22 @@ def read_results(path) -> tuple[list[str], dict[int, dict[str, str]]]:
     path = Path(path)
     if not path.is_file():
         return [], {}
-    with path.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        cols = list(reader.fieldnames or [])
-        if cols[: len(_BASE_COLUMNS)] != list(_BASE_COLUMNS):
-            raise InputError("not a campaign results file (no run_id, seed columns)", path)
-        rows = {}
-        for i, r in enumerate(reader, start=2):
-            try:
-                rows[int(r["run_id"])] = {k: (v if v is not None else "") for k, v in r.items()}
-            except (TypeError, ValueError):
-                raise InputError(f"bad run_id {r.get('run_id')!r}", path, f"row {i}") from None
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            cols = list(reader.fieldnames or [])
+            if cols[: len(_BASE_COLUMNS)] != list(_BASE_COLUMNS):
+                raise InputError("not a campaign results file (no run_id, seed columns)", path)
+            rows = {}
+            for i, r in enumerate(reader, start=2):
+                try:
+                    rows[int(r["run_id"])] = {k: (v if v is not None else "") for k, v in r.items()}
+                except (TypeError, ValueError):
+                    raise InputError(f"bad run_id {r.get('run_id')!r}", path, f"row {i}") from None
+    except UnicodeDecodeError:
+        raise InputError("not a text file (not a campaign results file)", path) from None
+    except csv.Error as exc:
+        raise InputError(f"not a campaign results file ({exc})", path) from None
     return cols, rows
 
 
@@ -579,34 +658,84 @@ def _write_results(path: Path, rows: Mapping[int, Mapping[str, str]], dim_names=
         fh.write(buf.getvalue())
 
 
-def _check_fingerprint(campaign: Campaign, out_dir: Path) -> None:
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _input_hashes(campaign: Campaign, files) -> dict[str, str]:
+    """{path relative to the campaign file's folder: SHA-256 of the file's bytes}, sorted by name."""
+    return dict(sorted((campaign.relative(f), _sha256(Path(f))) for f in {Path(f).resolve() for f in files}))
+
+
+def _check_fingerprint(campaign: Campaign, out_dir: Path, input_hashes: Mapping[str, str]) -> dict | None:
+    """Compare ``out_dir/campaign.json`` with this campaign and its input files; write nothing.
+
+    Returns the campaign.json to write (a new folder, or files only the new runs read), or None when
+    the record is complete. Raises :class:`InputError` naming what changed.
+    """
     meta = out_dir / "campaign.json"
     fp = campaign.fingerprint()
-    if meta.is_file():
-        try:
-            old = json.loads(meta.read_text()).get("fingerprint")
-        except (json.JSONDecodeError, AttributeError):
-            raise InputError("corrupt campaign.json; remove it or use another --out", meta) from None
-        if old != fp:
-            raise InputError(
-                "this folder holds results of a different campaign (seed, dimensions, fixed overrides or "
-                "scenario changed); use another --out",
-                out_dir,
-            )
-        return
-    if (out_dir / "results.csv").is_file():
-        raise InputError("results.csv without campaign.json; cannot tell which campaign it belongs to", out_dir)
-    write_json(
-        meta,
-        {
-            "fingerprint": fp,
-            "campaign": str(campaign.source),
-            "scenario": str(campaign.scenario),
-            "seed": campaign.seed,
-            "dimensions": [d.to_jsonable() for d in campaign.dimensions],
-            "fixed": campaign.fixed,
-        },
-    )
+    record = {
+        "format": _META_FORMAT,
+        "fingerprint": fp,
+        "campaign": str(campaign.source),
+        "scenario": str(campaign.scenario),
+        "seed": campaign.seed,
+        "dimensions": [d.to_jsonable() for d in campaign.dimensions],
+        "fixed": campaign.fixed,
+        "input_files": dict(input_hashes),
+    }
+    if not meta.is_file():
+        if (out_dir / "results.csv").is_file():
+            raise InputError("results.csv without campaign.json; cannot tell which campaign it belongs to", out_dir)
+        return record
+    try:
+        old = json.loads(meta.read_text(encoding="utf-8"))
+        old_fp, old_files = old.get("fingerprint"), old.get("input_files")
+    except (ValueError, UnicodeDecodeError, AttributeError):  # JSONDecodeError is a ValueError
+        raise InputError("corrupt campaign.json; remove it or use another --out", meta) from None
+    if not isinstance(old_files, Mapping) or old.get("format") != _META_FORMAT:
+        raise InputError("written by an older rovctl, which did not record the input files' bytes; use another --out",
+                         meta)
+    if old_fp != fp:
+        raise InputError(
+            "this folder holds results of a different campaign (seed, dimensions, fixed overrides or "
+            "base scenario changed); use another --out",
+            out_dir,
+        )
+    base = campaign.source.resolve().parent
+    for name, digest in old_files.items():
+        path = Path(os.path.normpath(base / name))
+        if name in input_hashes:
+            now = input_hashes[name]
+        elif path.is_file():  # read by earlier runs only (e.g. another controller): still theirs
+            now = _sha256(path)
+        else:
+            raise InputError(f"is gone, but the runs in {out_dir} read it (see campaign.json); use a new --out",
+                             path)
+        if now != digest:
+            raise InputError(f"changed since the runs in {out_dir} were made (its SHA-256 differs from "
+                             "campaign.json's); resuming would mix results of two set-ups: use a new --out", path)
+    if set(input_hashes) <= set(old_files):
+        return None
+    record["input_files"] = dict(sorted({**old_files, **input_hashes}.items()))
+    return record
+
+
+def _connect(scheduler: str):
+    """A client of the Dask scheduler at ``scheduler``, or InputError (before anything is written)."""
+    try:
+        from distributed import Client  # noqa: PLC0415
+    except ModuleNotFoundError:  # pragma: no cover - depends on the install
+        raise InputError("campaigns need dask distributed (pip install 'rovctl[campaign]'), or --workers 0") from None
+    try:
+        return Client(scheduler, timeout=SCHEDULER_TIMEOUT)
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        raise InputError(f"cannot connect to the Dask scheduler ({_one_line(exc)})", scheduler, "--scheduler") from None
 
 
 def run_campaign(
@@ -646,62 +775,51 @@ def run_campaign(
     dict
         The summary (as written to summary.json).
     """
+    # every check comes before anything is written: the output folder, the arguments, every run's
+    # scenario, the record of an earlier invocation, the scheduler
+    out_dir = check_output_dir(out_dir, key="--out")
     if not isinstance(campaign, Campaign):
         campaign = load_campaign(campaign)
     if max_runs is not None and (isinstance(max_runs, bool) or not isinstance(max_runs, int) or max_runs < 1):
         raise InputError(f"must be a positive integer, got {max_runs!r}", None, "--runs")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
         raise InputError(f"must be a non-negative integer, got {workers!r}", None, "--workers")
-    if run_fn is None and not campaign.scenario.is_file():
-        raise InputError("scenario file not found", campaign.source, "campaign.scenario")
-    specs = run_specs(campaign, max_runs)
-    if run_fn is None and _default_run_fn is _DEFAULT_RUN_FN and specs:
+    if run_fn is None:
+        try:
+            check_input_file(campaign.scenario)
+        except InputError as exc:
+            raise InputError(f"{exc.reason}: {campaign.scenario}", campaign.source, "campaign.scenario") from None
+    n_runs = _planned(campaign, max_runs)
+    if run_fn is None and _default_run_fn is _DEFAULT_RUN_FN:
         # every run's scenario is validated before anything starts: a bad [fixed] key or a sampled
-        # value the scenario rejects is one line and exit 2 now, not 200 failed runs later
-        for spec in specs:
+        # value the scenario rejects is one line and exit 2 now, not 200 failed runs later; the
+        # loaded scenarios name every file the runs will read
+        input_files = set()
+        for spec in iter_run_specs(campaign, max_runs):
             try:
-                _validate_default(campaign.scenario, spec.overrides)
+                scn = _validate_default(campaign.scenario, spec.overrides)
             except InputError as exc:
                 raise InputError(f"run {spec.run_id}: {exc}", campaign.source) from None
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    _check_fingerprint(campaign, out_dir)
+            input_files.update(scn.input_files)
+    else:
+        # a run function of our own cannot be looked into: the base scenario's bytes at least
+        input_files = {campaign.scenario} if campaign.scenario.is_file() else set()
+    meta = _check_fingerprint(campaign, out_dir, _input_hashes(campaign, input_files))
     results_path = out_dir / "results.csv"
     timings_path = out_dir / "timings.csv"
     _, rows = read_results(results_path)
     _, timings = read_results(timings_path)
-    pending = [s for s in specs if s.run_id not in rows]
-    by_id = {s.run_id: s for s in specs}
-    dim_names = campaign.dimension_names
-    scenario = str(campaign.scenario)
-    t0 = time.perf_counter()
-    n_new = 0
-
-    from tqdm import tqdm  # noqa: PLC0415
-
-    bar = tqdm(total=len(specs), initial=len(specs) - len(pending), desc=campaign.name, unit="run", disable=not progress, file=sys.stderr)
-
-    def record(rec: Mapping) -> None:
-        nonlocal n_new
-        row, timing = _rows(by_id[rec["run_id"]], rec, dim_names, campaign.timing_metrics)
-        rows[rec["run_id"]] = row
-        timings[rec["run_id"]] = timing
-        # timings first: a kill between the two writes leaves a timing row without a result row,
-        # which the resumed run simply overwrites
-        _write_results(timings_path, timings, status=False)
-        _write_results(results_path, rows, dim_names)
-        n_new += 1
-        bar.update(1)
+    pending = [run_id for run_id in range(n_runs) if run_id not in rows]
+    client = _connect(scheduler) if scheduler is not None and pending else None
 
     try:
-        if pending and scheduler is None and workers == 0:
-            for spec in pending:
-                record(_execute(run_fn, scenario, spec))
-        elif pending:
-            _run_dask(pending, run_fn, scenario, campaign.fingerprint()[:12], workers, scheduler, record)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        if meta is not None:
+            write_json(out_dir / "campaign.json", meta)
+        n_new, elapsed = _run_pending(campaign, out_dir, pending, rows, timings, run_fn, workers, client, progress)
     finally:
-        bar.close()
-    elapsed = time.perf_counter() - t0
+        if client is not None:
+            client.close()
     summary = summarize(campaign, out_dir, max_runs=max_runs)
     summary["this_invocation"] = {
         "runs_executed": n_new,
@@ -715,31 +833,76 @@ def run_campaign(
     return summary
 
 
-def _run_dask(pending, run_fn, scenario, tag, workers, scheduler, record) -> None:
+def _run_pending(campaign, out_dir, pending, rows, timings, run_fn, workers, client, progress) -> tuple[int, float]:
+    """Run the ``pending`` run ids, rewriting results.csv and timings.csv after each; (runs, s)."""
+    results_path = out_dir / "results.csv"
+    timings_path = out_dir / "timings.csv"
+    dim_names = campaign.dimension_names
+    scenario = str(campaign.scenario)
+    n_runs = len(rows) + len(pending)
+    t0 = time.perf_counter()
+    n_new = 0
+
+    from tqdm import tqdm  # noqa: PLC0415
+
+    bar = tqdm(total=n_runs, initial=n_runs - len(pending), desc=campaign.name, unit="run", disable=not progress,
+               file=sys.stderr)
+
+    def record(rec: Mapping) -> None:
+        nonlocal n_new
+        row, timing = _rows(run_spec(campaign, rec["run_id"]), rec, dim_names, campaign.timing_metrics)
+        rows[rec["run_id"]] = row
+        timings[rec["run_id"]] = timing
+        # timings first: a kill between the two writes leaves a timing row without a result row,
+        # which the resumed run simply overwrites
+        _write_results(timings_path, timings, status=False)
+        _write_results(results_path, rows, dim_names)
+        n_new += 1
+        bar.update(1)
+
+    specs = (run_spec(campaign, run_id) for run_id in pending)
+    try:
+        if pending and client is None and workers == 0:
+            for spec in specs:
+                record(_execute(run_fn, scenario, spec))
+        elif pending:
+            _run_dask(specs, run_fn, scenario, campaign.fingerprint()[:12], workers, client, record)
+    finally:
+        bar.close()
+    return n_new, time.perf_counter() - t0
+
+
+def _run_dask(specs, run_fn, scenario, tag, workers, client, record) -> None:
+    """Run ``specs`` on ``client`` (or on a LocalCluster of ``workers`` processes), a few per worker
+    thread in flight at a time, so that memory does not grow with the number of runs."""
     try:
         from distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
     except ModuleNotFoundError:  # pragma: no cover - depends on the install
         raise InputError("campaigns need dask distributed (pip install 'rovctl[campaign]'), or --workers 0") from None
-    if scheduler is not None:
-        try:
-            client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
-        except (OSError, TimeoutError) as exc:
-            raise InputError(f"cannot connect to the Dask scheduler ({_one_line(exc)})", None, "--scheduler") from None
-        cluster = None
-    else:
+    cluster = None
+    if client is None:
         cluster = LocalCluster(
             n_workers=max(1, workers), threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=40
         )
-        client = Client(cluster)
+        own = Client(cluster)
+    else:
+        own = None
+    use = client if client is not None else own
     try:
-        futures = [
-            client.submit(_execute, run_fn, scenario, spec, key=f"rovctl-{tag}-run-{spec.run_id}", pure=False)
-            for spec in pending
-        ]
-        for fut in as_completed(futures):
+        threads = max(1, sum(use.nthreads().values()))
+
+        def submit(spec):
+            return use.submit(_execute, run_fn, scenario, spec, key=f"rovctl-{tag}-run-{spec.run_id}", pure=False)
+
+        done = as_completed([submit(spec) for spec in itertools.islice(specs, _IN_FLIGHT_PER_THREAD * threads)])
+        for fut in done:
             record(fut.result())
+            nxt = next(specs, None)
+            if nxt is not None:
+                done.add(submit(nxt))
     finally:
-        client.close()
+        if own is not None:
+            own.close()
         if cluster is not None:
             cluster.close()
 
@@ -782,8 +945,8 @@ def summarize(campaign: Campaign, out_dir, max_runs: int | None = None) -> dict:
     """Success rate, metric statistics and the worst runs, from ``out_dir/results.csv``."""
     out_dir = Path(out_dir)
     cols, rows = read_results(out_dir / "results.csv")
-    specs = {s.run_id: s for s in run_specs(campaign, max_runs)}
-    sel = [rows[r] for r in sorted(rows) if r in specs]
+    n_planned = _planned(campaign, max_runs)
+    sel = [rows[r] for r in sorted(rows) if 0 <= r < n_planned]
     fixed = set(_BASE_COLUMNS) | set(campaign.dimension_names) | set(_STATUS_COLUMNS)
     metric_cols = [c for c in cols if c not in fixed]
     ok = [_success(campaign, r) for r in sel]
@@ -821,7 +984,7 @@ def summarize(campaign: Campaign, out_dir, max_runs: int | None = None) -> dict:
     ranked = sorted(zip(sel, ok), key=badness)[: campaign.n_worst]
     worst = []
     for r, s in ranked:
-        spec = specs[int(r["run_id"])]
+        spec = run_spec(campaign, int(r["run_id"]))
         entry = {
             "run_id": spec.run_id,
             "seed": spec.seed,
@@ -835,7 +998,7 @@ def summarize(campaign: Campaign, out_dir, max_runs: int | None = None) -> dict:
             entry[campaign.worst_metric] = _as_float(r.get(campaign.worst_metric, ""))
         worst.append(entry)
     _, trows = read_results(out_dir / "timings.csv")
-    tsel = [trows[r] for r in sorted(trows) if r in specs and r in rows]
+    tsel = [trows[r] for r in sorted(trows) if 0 <= r < n_planned and r in rows]
     timing_stats = {}
     for m in sorted({k for r in tsel for k in r} - set(_BASE_COLUMNS)):
         vals = np.array([v for v in (_as_float(r.get(m, "")) for r in tsel) if v is not None and math.isfinite(v)])
@@ -847,7 +1010,7 @@ def summarize(campaign: Campaign, out_dir, max_runs: int | None = None) -> dict:
         "campaign_file": str(campaign.source),
         "scenario": str(campaign.scenario),
         "base_seed": campaign.seed,
-        "runs_planned": len(specs),
+        "runs_planned": n_planned,
         "runs_done": n,
         "runs_failed": sum(r.get("status") != "ok" for r in sel),
         "runs_successful": int(sum(ok)),
@@ -869,6 +1032,8 @@ def plot_campaign(out_dir) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
+    from .plotting import literal  # noqa: PLC0415 - user strings (names, metric keys) shown as typed
+
     out_dir = Path(out_dir)
     summary = json.loads((out_dir / "summary.json").read_text())
     cols, rows = read_results(out_dir / "results.csv")
@@ -885,7 +1050,7 @@ def plot_campaign(out_dir) -> list[Path]:
     labels, rates, counts = ["all"], [summary["success_rate"] or 0.0], [summary["runs_done"]]
     for dim, groups in summary["success_by"].items():
         for k, g in groups.items():
-            labels.append(f"{dim}={k}")
+            labels.append(literal(f"{dim}={k}"))
             rates.append(g["success_rate"])
             counts.append(g["runs"])
     fig, ax = plt.subplots(figsize=(max(4, 1.2 * len(labels)), 3.5))
@@ -895,7 +1060,7 @@ def plot_campaign(out_dir) -> list[Path]:
     ax.set_xticks(range(len(labels)), labels, rotation=20, fontsize=8)
     ax.set_ylim(0, 1.1)
     ax.set_ylabel("success rate")
-    ax.set_title(f"{summary['campaign']}: {summary['runs_successful']}/{summary['runs_done']} successful")
+    ax.set_title(f"{literal(summary['campaign'])}: {summary['runs_successful']}/{summary['runs_done']} successful")
     fig.tight_layout()
     save(fig, "success.png")
 
@@ -908,7 +1073,7 @@ def plot_campaign(out_dir) -> list[Path]:
     for ax, m in zip(axes.flat, metrics):
         vals = [v for v in (_as_float(r.get(m, "")) for r in rows.values()) if v is not None and math.isfinite(v)]
         ax.hist(vals, bins=min(30, max(5, len(vals) // 4)), color="tab:blue", alpha=0.8)
-        ax.set_title(m, fontsize=9)
+        ax.set_title(literal(m), fontsize=9)
     for ax in list(axes.flat)[len(metrics):]:
         ax.axis("off")
     fig.suptitle("metric distributions")
@@ -925,7 +1090,7 @@ def plot_campaign(out_dir) -> list[Path]:
     ax.barh(range(len(worst)), vals, color=colors)
     ax.set_yticks(range(len(worst)), ylabels, fontsize=8)
     ax.invert_yaxis()
-    ax.set_xlabel(wm or "(no worst_metric: failed and unsuccessful runs first)")
+    ax.set_xlabel(literal(wm) if wm else "(no worst_metric: failed and unsuccessful runs first)")
     ax.set_title("worst runs (red: failed or unsuccessful)")
     fig.tight_layout()
     save(fig, "worst.png")

@@ -33,6 +33,7 @@ __all__ = [
     "NativeFunction",
     "cached_native",
     "write_model_code",
+    "check_code_name",
 ]
 
 #: flags the generated code must compile with (issue #2)
@@ -213,6 +214,19 @@ class NativeFunction:
         return self._out[0] if self.n_out == 1 else tuple(self._out)
 
 
+def check_code_name(name, source=None, key: str = "--name") -> str:
+    """``name`` if it can be the stem of C files and the prefix of C symbols, else InputError.
+
+    An ASCII C identifier of at most 64 characters: CasADi prefixes it to every generated symbol
+    and the file system limits the file name.
+    """
+    name = str(name)
+    if not (name.isascii() and name.isidentifier() and len(name) <= 64):
+        raise InputError(f"code name must be a C identifier (ASCII letters, digits, _; at most 64 characters), "
+                         f"got {name[:80]!r}", source, key)
+    return name
+
+
 def write_model_code(model, out_dir, name: str | None = None, compile_check: bool = False) -> dict:
     """Write the model's C code for embedded use: ``regressor``, ``inverse_dynamics``, ``dynamics``.
 
@@ -221,9 +235,8 @@ def write_model_code(model, out_dir, name: str | None = None, compile_check: boo
 
     Returns a dict with the written paths.
     """
-    name = name or model.name
-    if not name.isidentifier():
-        raise InputError(f"code name must be a C identifier, got {name!r}", key="--name")
+    name = check_code_name(name, key="--name") if name else check_code_name(model.name, model.params.source,
+                                                                             "vessel.name")
     fns = [model.regressor, model.inverse_dynamics, model.dynamics]
     c_path, h_path = generate(fns, name, out_dir)
     from .io import write_json

@@ -6,9 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import InputError
 from .io import write_json
 from .scenario import load_scenario
-from .simulate import run, write_run
+from .simulate import preflight, run, write_run
 
 __all__ = ["compare", "COMPARISON_KEYS"]
 
@@ -17,7 +18,7 @@ COMPARISON_KEYS = ("solve_time_median_ms", "solve_time_p95_ms", "solve_time_max_
                    "at_bound_fraction")
 
 
-def compare(scenario_path, controllers, out_dir, overrides=None, progress=False, plots=True) -> dict:
+def compare(scenario_path, controllers, out_dir, overrides=None, progress=False, plots=True, warn=None) -> dict:
     """Run the scenario once per controller (same seed); write the run folders and comparison.json.
 
     Returns the comparison as {controller: metrics}.
@@ -25,11 +26,17 @@ def compare(scenario_path, controllers, out_dir, overrides=None, progress=False,
     out = Path(out_dir)
     results = {}
     summary = {}
-    for name in controllers:
+    scenarios = {}
+    for name in controllers:  # every controller's scenario is loaded and checked before any is flown
         over = dict(overrides or {})
-        over["controller"] = dict(over.get("controller", {}), type=name)
-        sc = load_scenario(scenario_path, overrides=over)
-        res = run(sc, progress=progress)
+        ctl = over.get("controller", {})
+        if not isinstance(ctl, dict):
+            raise InputError(f"must be a table of controller keys, got {ctl!r}", "--set", "controller")
+        over["controller"] = dict(ctl, type=name)
+        scenarios[name] = load_scenario(scenario_path, overrides=over)
+        preflight(scenarios[name])
+    for name, sc in scenarios.items():
+        res = run(sc, progress=progress, warn=warn)
         write_run(res, out / name, plots=plots)
         results[name] = res
         m = dict(res.metrics)

@@ -31,60 +31,84 @@ from typing import Mapping
 
 import numpy as np
 
+from .config import Schema, number
 from .errors import InputError
 
-__all__ = ["CurrentConfig", "Current", "gauss_markov_step"]
+__all__ = ["CURRENT", "CurrentConfig", "Current", "gauss_markov_step"]
 
-_CURRENT_KEYS = (
-    "speed",
-    "direction_deg",
-    "speed_std",
-    "speed_time_constant",
-    "speed_min",
-    "speed_max",
-    "direction_std_deg",
-    "direction_time_constant",
-    "direction_min_deg",
-    "direction_max_deg",
-)
+CURRENT = Schema("current", {
+    "speed": number(0.0, "mean speed V̄", unit="m/s", ge=0.0),
+    "direction_deg": number(0.0, "mean direction β̄ the water flows towards, clockwise from north", unit="deg"),
+    "speed_std": number(0.0, "σ_V of the Gauss–Markov speed (0: constant)", unit="m/s", ge=0.0),
+    "speed_time_constant": number(300.0, "T_V of the speed process", unit="s", gt=0.0),
+    "speed_min": number(0.0, "lower bound of the speed", unit="m/s", ge=0.0),
+    "speed_max": number(math.inf, "upper bound of the speed", unit="m/s", ge=0.0, allow_inf=True),
+    "direction_std_deg": number(0.0, "σ_β of the direction process", unit="deg", ge=0.0),
+    "direction_time_constant": number(300.0, "T_β of the direction process", unit="s", gt=0.0),
+    "direction_min_deg": number(-math.inf, "lower bound of the direction", unit="deg", allow_inf=True),
+    "direction_max_deg": number(math.inf, "upper bound of the direction", unit="deg", allow_inf=True),
+}, doc="ocean current (constant + Gauss–Markov)")
 
 
 @dataclass(frozen=True)
 class CurrentConfig:
-    """A current: mean speed and direction plus Gauss–Markov variations (SI, angles in rad).
+    """A current: mean speed and direction plus Gauss–Markov variations.
+
+    The angles are kept in degrees as the file gives them (``*_deg``), so the resolved scenario
+    writes back exactly what was read; the radian properties are what the process uses.
 
     Attributes
     ----------
     speed : float
-        Mean speed V̄, m/s (≥ 0). File key ``speed``; default 0.
-    direction : float
-        Mean direction β̄ the current flows towards, rad, clockwise from north (0 north, π/2 east).
-        File key ``direction_deg``; default 0.
+        Mean speed V̄, m/s (≥ 0). Default 0.
+    direction_deg : float
+        Mean direction β̄ the current flows towards, degrees clockwise from north; ``direction``
+        is the same in rad. Default 0.
     speed_std, speed_time_constant : float
         σ_V (m/s, default 0: constant speed) and T_V (s, default 300) of the speed process.
     speed_min, speed_max : float
         Bounds of the speed, m/s (defaults 0 and inf).
-    direction_std, direction_time_constant : float
-        σ_β (rad; file key ``direction_std_deg``, default 0) and T_β (s, default 300).
-    direction_min, direction_max : float
-        Bounds of the direction, rad (file keys ``direction_min_deg``, ``direction_max_deg``;
-        defaults −inf and inf).
+    direction_std_deg, direction_time_constant : float
+        σ_β (degrees, default 0; ``direction_std`` in rad) and T_β (s, default 300).
+    direction_min_deg, direction_max_deg : float
+        Bounds of the direction, degrees (defaults −inf and inf; ``direction_min``/``direction_max``
+        in rad).
     """
 
     speed: float = 0.0
-    direction: float = 0.0
+    direction_deg: float = 0.0
     speed_std: float = 0.0
     speed_time_constant: float = 300.0
     speed_min: float = 0.0
     speed_max: float = math.inf
-    direction_std: float = 0.0
+    direction_std_deg: float = 0.0
     direction_time_constant: float = 300.0
-    direction_min: float = -math.inf
-    direction_max: float = math.inf
+    direction_min_deg: float = -math.inf
+    direction_max_deg: float = math.inf
+
+    @property
+    def direction(self) -> float:
+        """Mean direction β̄, rad."""
+        return math.radians(self.direction_deg)
+
+    @property
+    def direction_std(self) -> float:
+        """σ_β, rad."""
+        return math.radians(self.direction_std_deg)
+
+    @property
+    def direction_min(self) -> float:
+        """Lower bound of the direction, rad."""
+        return math.radians(self.direction_min_deg)
+
+    @property
+    def direction_max(self) -> float:
+        """Upper bound of the direction, rad."""
+        return math.radians(self.direction_max_deg)
 
     @classmethod
     def from_dict(cls, d: Mapping, source="<dict>", where: str = "environment.current") -> "CurrentConfig":
-        """Validate a ``[environment.current]`` table.
+        """Validate a ``[current]`` table.
 
         Raises
         ------
@@ -92,36 +116,7 @@ class CurrentConfig:
             Unknown key, non-number, negative speed or standard deviation, non-positive time
             constant, min > max, or a mean outside its bounds.
         """
-        if not isinstance(d, Mapping):
-            raise InputError("must be a table", source, where)
-        for k in d:
-            if k not in _CURRENT_KEYS:
-                raise InputError(f"unknown key (allowed: {', '.join(_CURRENT_KEYS)})", source, f"{where}.{k}")
-
-        def num(key, default, *, nonnegative=False, positive=False, allow_inf=False):
-            v = d.get(key, default)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
-                raise InputError(f"must be a number, got {v!r}", source, f"{where}.{key}")
-            if math.isinf(v) and not allow_inf:
-                raise InputError("must be finite", source, f"{where}.{key}")
-            if nonnegative and v < 0:
-                raise InputError(f"must not be negative, got {v}", source, f"{where}.{key}")
-            if positive and v <= 0:
-                raise InputError(f"must be positive, got {v}", source, f"{where}.{key}")
-            return float(v)
-
-        cfg = cls(
-            speed=num("speed", 0.0, nonnegative=True),
-            direction=math.radians(num("direction_deg", 0.0)),
-            speed_std=num("speed_std", 0.0, nonnegative=True),
-            speed_time_constant=num("speed_time_constant", 300.0, positive=True),
-            speed_min=num("speed_min", 0.0, nonnegative=True),
-            speed_max=num("speed_max", math.inf, nonnegative=True, allow_inf=True),
-            direction_std=math.radians(num("direction_std_deg", 0.0, nonnegative=True)),
-            direction_time_constant=num("direction_time_constant", 300.0, positive=True),
-            direction_min=math.radians(num("direction_min_deg", -math.inf, allow_inf=True)),
-            direction_max=math.radians(num("direction_max_deg", math.inf, allow_inf=True)),
-        )
+        cfg = cls(**CURRENT.parse(d, source, where))
         if cfg.speed_min > cfg.speed_max:
             raise InputError(f"speed_min {cfg.speed_min} > speed_max {cfg.speed_max}", source, where)
         if not cfg.speed_min <= cfg.speed <= cfg.speed_max:
@@ -131,6 +126,10 @@ class CurrentConfig:
         if not cfg.direction_min <= cfg.direction <= cfg.direction_max:
             raise InputError("direction_deg outside [direction_min_deg, direction_max_deg]", source, f"{where}.direction_deg")
         return cfg
+
+    def to_dict(self) -> dict:
+        """The ``[current]`` table with every default filled in."""
+        return CURRENT.dump(self)
 
     @property
     def mean_velocity(self) -> np.ndarray:

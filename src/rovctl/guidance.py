@@ -37,6 +37,7 @@ from .errors import InputError
 
 __all__ = [
     "Reference",
+    "hold_reference",
     "HeadingReferenceModel",
     "FirstOrderReference",
     "WaypointGuidance",
@@ -134,6 +135,13 @@ def _reference(x, y, z, psi, vx, vy, vz, r, ax, ay, az, rdot, waypoint, on_line,
                     c * vx + s * vy, -s * vx + c * vy, vz, 0.0, 0.0, r)).reshape(4, 6)  # thesis (4.8) inverted
     buf.flags.writeable = False
     return Reference(buf[0], buf[1], buf[2], buf[3], int(waypoint), bool(on_line), float(cross_track), bool(done))
+
+
+def hold_reference(x: float, y: float, z: float, psi: float, z_rate: float = 0.0, z_acc: float = 0.0,
+                   waypoint: int = 0, done: bool = False) -> Reference:
+    """Station keeping at (x, y, ψ) with the depth moving at ``z_rate`` (m/s), ``z_acc`` (m/s²): the
+    reference of the supervisor's safe state (never on a survey line)."""
+    return _reference(x, y, z, psi, 0.0, 0.0, z_rate, 0.0, 0.0, 0.0, z_acc, 0.0, waypoint, False, math.nan, done)
 
 
 # --------------------------------------------------------------------------------------------
@@ -361,6 +369,22 @@ class WaypointGuidance:
     def waypoints_reached(self) -> int:
         """Number of waypoints accepted so far."""
         return self._reached
+
+    def cross_track(self, eta) -> float:
+        """NaN: waypoint guidance flies no survey line (the common interface of the line guidances)."""
+        return math.nan
+
+    def resume(self, eta) -> None:
+        """Take up the mission again after a pause from pose ``eta``: the desired point restarts at
+        the vehicle, the speed filter from rest, the depth filter at the vehicle's depth."""
+        e = _eta0(eta)
+        self._x, self._y = float(e[0]), float(e[1])
+        self._speed.reset(0.0)
+        self._depth.reset(float(e[2]))
+
+    def path_points(self) -> np.ndarray:
+        """The waypoints' north/east positions, (n, 2), m."""
+        return np.array(self.waypoints[:, :2], dtype=float)
 
     @property
     def done(self) -> bool:
@@ -738,6 +762,7 @@ class _LineGuidanceBase:
         self._speed.reset(0.0)
         self._depth.reset(float(e[2]))
         self._z_r = float(e[2])
+        self._ref_seg = None
         self._started = True
         return e
 
@@ -750,6 +775,36 @@ class _LineGuidanceBase:
     def done(self) -> bool:
         """True once the mission is complete."""
         return self._done
+
+    def cross_track(self, eta) -> float:
+        """Signed cross-track distance (m, positive to starboard) of the pose ``eta`` from the survey
+        line of the last :meth:`step`'s reference; NaN when that reference was not on a line.
+
+        The closed loop calls it with the *true* pose: ``Reference.cross_track`` is measured from the
+        pose the guidance was given, which is the estimate when the controller flies on an observer.
+        """
+        seg = self._ref_seg
+        return math.nan if seg is None else seg.coords(float(eta[0]), float(eta[1]))[1]
+
+    def resume(self, eta) -> None:
+        """Take up the mission again after a pause (the supervisor's safe state) from pose ``eta``.
+
+        The segment, the along-track progress and the heading model are kept; the speed and depth
+        filters restart from rest at the vehicle's depth, so the reference neither jumps back to the
+        depth it held before the pause nor starts at full speed.
+        """
+        e = _eta0(eta)
+        self._speed.reset(0.0)
+        self._depth.reset(float(e[2]))
+        self._z_r = float(e[2])
+
+    def path_points(self) -> np.ndarray:
+        """Ends of every planned segment (transits, lead-ins, turns, lines), (n, 2) north/east, m."""
+        pts = []
+        for seg in self._segs:
+            pts.append((seg.ax, seg.ay))
+            pts.append((seg.ax + seg.L * seg.c, seg.ay + seg.L * seg.s))
+        return np.array(pts, dtype=float)
 
     def _advance_segment(self) -> bool:
         """Leave the active segment; return False (and set done) after the last one."""
@@ -904,6 +959,7 @@ class LineOfSightGuidance(_LineGuidanceBase):
             sdot, edot, sddot, eddot = self._rates(self._e, U, Udot)
         c, s = seg.c, seg.s
         on_line = seg.is_line and not self._done
+        self._ref_seg = seg if on_line else None
         cross = seg.coords(float(eta[0]), float(eta[1]))[1] if on_line else math.nan
         ref = _reference(seg.ax + self._s * c - self._e * s, seg.ay + self._s * s + self._e * c, z_d, psi_d,
                          sdot * c - edot * s, sdot * s + edot * c, zdot_d, r_d,
@@ -1089,6 +1145,7 @@ class IntegralLOSGuidance(_LineGuidanceBase):
         z_d, zdot_d, zddot_d = self._depth.output(self._z_r)
         c, s = math.cos(psi_d), math.sin(psi_d)
         on_line = seg.is_line and not self._done
+        self._ref_seg = seg if on_line else None
         ref = _reference(px, py, z_d, psi_d, U * c, U * s, zdot_d, r_d,
                          Udot * c - U * r_d * s, Udot * s + U * r_d * c, zddot_d, rdot_d,
                          seg.line, on_line, y_e if on_line else math.nan, self._done)

@@ -58,13 +58,14 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .errors import InputError
-from .integrators import rk4_step_variable, simulate
+from .integrators import rk4_step_variable
 from .params import ETA_NAMES, NU_NAMES, STATE_NAMES, TAU_NAMES, parse_vessel
 
 __all__ = [
     "IdentificationResult",
     "identify",
     "identified_vessel_document",
+    "vessel_document",
     "write_identification",
     "local_polynomial",
     "parameter_scales",
@@ -75,6 +76,9 @@ _REQUIRED = ("x", "y", "z", "psi")
 #: floor of the per-DOF residual σ relative to the DOF's force scale
 _SIGMA_FLOOR = 1e-3
 _SV_FLOOR = 1e-12
+#: largest |value| of a smoothed state, a regressor entry or a force that the regression accepts:
+#: its squares and the sums of the normal equations must stay far from overflow (10³⁰⁸)
+_HUGE = 1e100
 
 
 def _wrap(a):
@@ -194,13 +198,13 @@ class IdentificationResult:
 
     def plot(self, path, title: str = "") -> Path:
         """Predicted over logged motion on the hold-out part (PNG, written atomically)."""
-        from .plotting import plot_dof_panels
+        from .plotting import literal, plot_dof_panels
 
         return plot_dof_panels(
             self.t_holdout,
             {"identified model, free simulation": self.X_holdout, "logged": self.logged_holdout},
             path,
-            title or "identification: hold-out",
+            literal(title) if title else "identification: hold-out",  # a user's title, shown literally
         )
 
 
@@ -265,25 +269,30 @@ def _correlation_time(res, n_dof, max_lag):
     return float(np.mean(taus))
 
 
-def _fit(A, b, theta_nom_s, lam, threshold, names, n_dof, max_lag):
-    """Greedy excitation selection and ridge estimate in scaled coordinates (module docstring)."""
-    n_rows, n_par = A.shape
+def _fit(R_aug, residuals, n_rows, theta_nom_s, lam, threshold, names, n_dof, max_lag):
+    """Greedy excitation selection and ridge estimate in scaled coordinates (module docstring).
+
+    ``R_aug`` is the R factor of the stacked, weighted [A | b] ((nθ+1) × (nθ+1)): A = Q R with
+    R = R_aug[:nθ, :nθ] and Qᵀb = R_aug[:nθ, nθ], so every subset's Fisher information and the
+    ridge's normal equations come from it; ``residuals(est)`` returns b − A est (one pass over the
+    log), which the residual variance and its correlation time need.
+    """
+    n_par = R_aug.shape[1] - 1
+    R = R_aug[:n_par, :n_par]
+    Atb = R.T @ R_aug[:n_par, n_par]
     free = np.ones(n_par, dtype=bool)
     reasons = [""] * n_par
-    # A = Q R once; A[:, S] = Q R[:, S], so every subset's Fisher information comes from R (nθ × nθ)
-    R = np.linalg.qr(A, mode="r")
     col_norm = np.linalg.norm(R, axis=0)
     zero_tol = 1e-9 * (col_norm.max() if col_norm.size else 1.0)
     gram = R.T @ R
+    # Aᵀ(b − A ϑ_nom): the right-hand side of the ridge step towards the nominal θ, for every subset
+    g_all = Atb - gram @ theta_nom_s
     while True:
         idx = np.flatnonzero(free)
-        rhs = b - A[:, ~free] @ theta_nom_s[~free]
-        Af = A[:, idx]
         G = gram[np.ix_(idx, idx)] + lam * n_rows * np.eye(idx.size)
-        g = Af.T @ (rhs - Af @ theta_nom_s[idx])
         est = theta_nom_s.copy()
-        est[idx] += np.linalg.solve(G, g)
-        res = rhs - Af @ est[idx]
+        est[idx] += np.linalg.solve(G, g_all[idx])
+        res = residuals(est)
         dof = max(n_rows - idx.size, 1)
         tau_int = _correlation_time(res, n_dof, max_lag)
         sigma2 = float(res @ res) / dof * tau_int  # effective variance of correlated residuals
@@ -312,9 +321,43 @@ def _fit(A, b, theta_nom_s, lam, threshold, names, n_dof, max_lag):
     return est, free, se, reasons, res, tau_int
 
 
+class _RegressorRows:
+    """Φ(η, ν, ν̇) of many points, shape (N, 6, nθ), evaluated ``chunk`` points per call.
+
+    The mapped Function is compiled once (:func:`rovctl.codegen.cached_native`): converting
+    CasADi's output matrix to numpy costs ~100 µs per point, the compiled call ~1 µs. Without a C
+    compiler the CasADi call is used (same numbers, slower).
+    """
+
+    def __init__(self, model, chunk: int):
+        import hashlib
+
+        self.model, self.chunk, self.n_theta = model, int(chunk), model.n_theta
+        self._native = None
+        try:
+            from .codegen import cached_native
+
+            digest = hashlib.sha256(model.regressor.serialize().encode()).hexdigest()
+            self._native = cached_native("rovctl_regressor_map", {"regressor": digest, "chunk": self.chunk},
+                                         lambda: model.regressor.map(self.chunk))
+        except (RuntimeError, OSError):  # no compiler: fall back to CasADi's own evaluation
+            self._native = None
+
+    def __call__(self, z):
+        N = z.shape[0]
+        if self._native is None:
+            out = np.array(self.model.regressor.map(N)(z[:, :6].T, z[:, 6:12].T, z[:, 12:].T))
+            return out.reshape(6, N, self.n_theta).transpose(1, 0, 2)
+        zc = np.zeros((self.chunk, 18))
+        zc[:N] = z  # a short last chunk is padded (Φ(0) is finite) and cut
+        out = self._native(zc[:, :6].T, zc[:, 6:12].T, zc[:, 12:].T)
+        return np.array(out).reshape(6, self.chunk, self.n_theta)[:, :N].transpose(1, 0, 2)
+
+
 def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, regularisation: float = 1e-6,
              window: float = 1.0, polyorder: int = 3, excitation_threshold: float = 0.05,
-             max_step: float = 0.02, inputs: str = "auto", source=None) -> IdentificationResult:
+             max_step: float = 0.02, inputs: str = "auto", source=None,
+             chunk_rows: int = 4096) -> IdentificationResult:
     """Estimate θ of ``model`` from a log (method in the module docstring).
 
     Parameters
@@ -340,6 +383,9 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
         Which input columns to use (see :func:`rovctl.replay.read_log`).
     source : str, optional
         Name of the log in error messages.
+    chunk_rows : int
+        Midpoints per block of the regression (memory ∝ this and the log, never Φ of the whole
+        log); the result does not depend on it beyond rounding.
 
     Returns
     -------
@@ -351,7 +397,7 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
         Naming the log and the row or column: a missing column, a NaN, a non-increasing t, too few
         rows for the window; or a bad setting.
     """
-    from .replay import read_log
+    from .replay import read_log, simulate_zoh
 
     src = source if source is not None else "<log>"
     if not (0 < float(holdout) <= 0.5):
@@ -363,7 +409,7 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
     if int(polyorder) != polyorder or not 2 <= polyorder <= 6:
         raise InputError(f"must be an integer 2 … 6, got {polyorder}", key="--polyorder")
     if not excitation_threshold > 0:
-        raise InputError(f"must be positive, got {excitation_threshold}", key="excitation_threshold")
+        raise InputError(f"must be positive, got {excitation_threshold}", key="--excitation-threshold")
     try:
         log = read_log((list(log_columns), np.asarray(log_data, dtype=float)), model.params, inputs)
     except InputError as exc:
@@ -382,7 +428,6 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
                          src, "rows")
 
     # ---- logged states, ψ (and φ, θ) unwrapped --------------------------------------------------
-    logged_full = log.logged_matrix()
     eta_log = np.zeros((n, 6))
     for j, s in enumerate(ETA_NAMES):
         if s in log.logged:
@@ -394,59 +439,113 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
 
     # ---- midpoints of the intervals whose window lies inside the log --------------------------
     k_mid = np.arange(m - 1, n - m)  # interval k: [t_k, t_k+1), window k−m+1 … k+m
-    t_mid = 0.5 * (t[k_mid] + t[k_mid + 1])
-    eta, eta_d, eta_dd = local_polynomial(t, eta_log, t_mid, k_mid - m + 1, n_points, polyorder, 2)
-    nu_s, nu_sd = local_polynomial(t, nu_log, t_mid, k_mid - m + 1, n_points, polyorder, 1)
-    N = t_mid.size
-    Jinv = np.array(model.J_inverse.map(N)(eta[:, 3:6].T)).reshape(6, N, 6)  # (6, N·6) → [i, k, j]
-    nu_from_eta = np.einsum("ikj,kj->ki", Jinv, eta_d)
-    nu = np.where(np.array(nu_logged)[None, :], nu_s, nu_from_eta)
-    a_from_eta = np.array(model.body_acceleration.map(N)(eta.T, nu.T, eta_dd.T)).T
-    nu_dot = np.where(np.array(nu_logged)[None, :], nu_sd, a_from_eta)
-    tau_mid = tau_rows[k_mid]
-
-    # ---- regressor at the midpoints, one mapped call ------------------------------------------------
-    n_theta = model.n_theta
-    Phi = np.array(model.regressor.map(N)(eta.T, nu.T, nu_dot.T)).reshape(6, N, n_theta).transpose(1, 0, 2)
-
     # ---- split: fit on windows inside the head, validate on the tail ----------------------------
     t_split = t[0] + (1.0 - holdout) * (t[-1] - t[0])
     k_split = int(np.searchsorted(t, t_split))
-    fit = (k_mid + m) < k_split  # the whole window before the hold-out starts
-    if fit.sum() < 10:
+    n_fit = int(np.count_nonzero((k_mid + m) < k_split))  # the whole window before the hold-out starts
+    if n_fit < 10:
         raise InputError("too short for the hold-out and the smoothing window", src, "rows")
+    k_fit = k_mid[:n_fit]  # k_mid increases, so the fitted midpoints are its head
     dofs = [0, 1, 2, 5] if level else list(range(6))
-    Phi_f = Phi[fit][:, dofs, :]  # (n_f, n_dof, nθ)
-    tau_f = tau_mid[fit][:, dofs]
+    n_dof = len(dofs)
+    names = tuple(model.theta_names)
+    n_theta = model.n_theta
     theta_nom = np.asarray(model.theta_nominal, float)
     ref = parameter_scales(model)
-    scale_dof = np.maximum(np.sqrt(np.mean(tau_f**2, axis=0)),
-                           np.sqrt(np.mean(np.einsum("kdj,j->kd", Phi_f, theta_nom) ** 2, axis=0)))
+    theta_nom_s = theta_nom / ref
+
+    # ---- states and accelerations at the fitted midpoints, in chunks (memory ∝ chunk) -----------------
+    # what the regression needs per midpoint is 18 numbers (η, ν, ν̇), not the 6 × nθ of Φ: Φ is
+    # rebuilt chunk by chunk from them whenever it is needed, so memory never holds Φ of the log
+    z = np.empty((n_fit, 18))
+    chunk = int(np.clip(chunk_rows, 1, max(1, 500_000 // n_points)))
+    nu_mask = np.array(nu_logged)[None, :]
+    def not_finite(values, c0):
+        """InputError naming the log row of the first midpoint whose row of ``values`` is not finite
+        or beyond ±:data:`_HUGE` (absurdly large logged values overflow the fit, Φ's products or the
+        squares of the normal equations; they are refused, not fitted)."""
+        flat = values.reshape(values.shape[0], -1)
+        bad = np.flatnonzero(~np.all(np.abs(flat) <= _HUGE, axis=1))  # NaN fails the comparison too
+        if bad.size:
+            row = int(k_fit[c0 + bad[0]]) + 2  # the file row of the interval's first sample (header is row 1)
+            raise InputError("the smoothed states or the regressor Φ are not finite around this row (a logged "
+                             "value too large for the model?)", src, f"row {row}")
+
+    for c0 in range(0, n_fit, chunk):
+        kc = k_fit[c0:c0 + chunk]
+        tc = 0.5 * (t[kc] + t[kc + 1])
+        with np.errstate(over="ignore", invalid="ignore"):  # checked just below, with the row
+            eta, eta_d, eta_dd = local_polynomial(t, eta_log, tc, kc - m + 1, n_points, polyorder, 2)
+            nu_s, nu_sd = local_polynomial(t, nu_log, tc, kc - m + 1, n_points, polyorder, 1)
+            N = tc.size
+            Jinv = np.array(model.J_inverse.map(N)(eta[:, 3:6].T)).reshape(6, N, 6)  # (6, N·6) → [i, k, j]
+            nu = np.where(nu_mask, nu_s, np.einsum("ikj,kj->ki", Jinv, eta_d))
+            a_from_eta = np.array(model.body_acceleration.map(N)(eta.T, nu.T, eta_dd.T)).T
+            z[c0:c0 + N] = np.column_stack([eta, nu, np.where(nu_mask, nu_sd, a_from_eta)])
+        not_finite(z[c0:c0 + N], c0)
+    tau_f = tau_rows[k_fit][:, dofs]
+    not_finite(tau_f, 0)
+    regressor = _RegressorRows(model, chunk)
+
+    def rows(c0, c1):
+        """A = Φ s (rows of the fitted DOFs, columns scaled), shape (c1 − c0, n_dof, nθ)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            A = regressor(z[c0:c1])[:, dofs, :] * ref[None, None, :]
+        not_finite(A, c0)
+        return A
+
+    # ---- one pass: per DOF equation the R factor of [Φ_d s | τ_d] (a QR of stacked blocks, TSQR) -----
+    # row weights 1/σ_d are per DOF, so the weighted problem's R for any σ is the QR of the stacked
+    # R_d / σ_d: no second pass over the log is needed when the weights change
+    R_dof = [np.zeros((0, n_theta + 1)) for _ in dofs]
+    for c0 in range(0, n_fit, chunk):
+        c1 = min(c0 + chunk, n_fit)
+        Ac = rows(c0, c1)
+        for i in range(n_dof):
+            block = np.vstack([R_dof[i], np.column_stack([Ac[:, i, :], tau_f[c0:c1, i]])])
+            with np.errstate(over="ignore", invalid="ignore"):
+                R_dof[i] = np.linalg.qr(block, mode="r") if np.all(np.isfinite(block)) else block[:0]
+            if not np.all(np.isfinite(R_dof[i])) or R_dof[i].shape[0] == 0 and block.shape[0]:
+                raise InputError("the regression overflows (logged values or forces too large for the model)",
+                                 src, f"rows {int(k_fit[c0]) + 2}-{int(k_fit[c1 - 1]) + 2}")
+    e_nom = np.append(theta_nom_s, 0.0)
+    e_tau = np.zeros(n_theta + 1)
+    e_tau[-1] = 1.0
+    # √(mean τ_d²) and √(mean (Φ_d θ_nom)²): ‖[Φ_d s | τ_d] v‖ = ‖R_d v‖ for any v
+    scale_dof = np.maximum([np.linalg.norm(R @ e_tau) / np.sqrt(n_fit) for R in R_dof],
+                           [np.linalg.norm(R @ e_nom) / np.sqrt(n_fit) for R in R_dof])
     scale_dof = np.where(scale_dof > 0, scale_dof, 1.0)
 
-    def weighted(sigma_d):
-        A = (Phi_f / sigma_d[None, :, None]) * ref[None, None, :]
-        b = tau_f / sigma_d[None, :]
-        return A.reshape(-1, n_theta), b.reshape(-1)
+    def weighted_r(sigma_d):
+        """R of the weighted, scaled [A | b] (n_fit·n_dof rows), from the per-DOF factors."""
+        return np.linalg.qr(np.vstack([R / sd for R, sd in zip(R_dof, sigma_d)]), mode="r")
 
-    names = tuple(model.theta_names)
-    theta_nom_s = theta_nom / ref
+    def residuals(sigma_d):
+        """est ↦ b − A est, ordered (midpoint, DOF) like the stacked rows; one pass over the log."""
+        def res_of(est):
+            out = np.empty((n_fit, n_dof))
+            for c0 in range(0, n_fit, chunk):
+                c1 = min(c0 + chunk, n_fit)
+                out[c0:c1] = (tau_f[c0:c1] - np.einsum("kdj,j->kd", rows(c0, c1), est)) / sigma_d[None, :]
+            return out.reshape(-1)
+        return res_of
+
     # pass 1: weights from the force scale; pass 2: from the residual σ of each DOF
-    A, b = weighted(scale_dof)
+    n_rows = n_fit * n_dof
     max_lag = 4 * n_points
-    est, free, se, reasons, res, _ = _fit(A, b, theta_nom_s, regularisation, excitation_threshold, names,
-                                          len(dofs), max_lag)
-    sigma_d = np.sqrt(np.mean((res.reshape(-1, len(dofs)) * scale_dof[None, :]) ** 2, axis=0))
+    est, free, se, reasons, res, _ = _fit(weighted_r(scale_dof), residuals(scale_dof), n_rows, theta_nom_s,
+                                          regularisation, excitation_threshold, names, n_dof, max_lag)
+    sigma_d = np.sqrt(np.mean((res.reshape(-1, n_dof) * scale_dof[None, :]) ** 2, axis=0))
     sigma_d = np.maximum(sigma_d, _SIGMA_FLOOR * scale_dof)
-    A, b = weighted(sigma_d)
-    est, free, se, reasons, res, tau_int = _fit(A, b, theta_nom_s, regularisation, excitation_threshold, names,
-                                                len(dofs), max_lag)
+    est, free, se, reasons, res, tau_int = _fit(weighted_r(sigma_d), residuals(sigma_d), n_rows, theta_nom_s,
+                                                regularisation, excitation_threshold, names, n_dof, max_lag)
     theta = est * ref
     theta[~free] = theta_nom[~free]
     std_error = se * ref
     with np.errstate(divide="ignore", invalid="ignore"):
         rel_change = np.where(theta_nom != 0, (theta - theta_nom) / np.abs(theta_nom), np.nan)
-    resid_std = np.sqrt(np.mean((res.reshape(-1, len(dofs)) * sigma_d[None, :]) ** 2, axis=0))
+    resid_std = np.sqrt(np.mean((res.reshape(-1, n_dof) * sigma_d[None, :]) ** 2, axis=0))
+    del z, res
 
     # ---- hold-out: free simulation of the identified model -------------------------------------------
     ks = k_split
@@ -459,22 +558,24 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
     if level:
         x0[[3, 4]] = 0.0
     t_h = t[ks:]
-    n_sub = np.maximum(1, np.ceil(np.diff(t_h) / max_step * (1 - 1e-9))).astype(int)
-    h_sub = np.repeat(np.diff(t_h) / n_sub, n_sub)
-    tau_sub = np.repeat(tau_rows[ks:-1], n_sub, axis=0)
     step = rk4_step_variable(model.dynamics_theta)
-    X_all = simulate(step, x0, [tau_sub, theta, h_sub[:, None]])
-    X_h = X_all[np.concatenate([[0], np.cumsum(n_sub)])]
-    L_h = logged_full[ks:]
+    # bounded memory whatever the gaps; a gap needing too many substeps is an error naming its row
+    X_h, _ = simulate_zoh(step, x0, t_h, tau_rows[ks:], max_step, held=(theta,), source=src, row_offset=ks + 2)
+    L_h = log.logged_matrix()[ks:]
     nrmse = {}
+    # a free simulation of an open-loop unstable model may diverge over a long hold-out: its NRMSE
+    # is then NaN (null in the JSON) and the time it left the finite numbers is reported
+    diverged = ~np.all(np.isfinite(X_h) & (np.abs(X_h) < 1e150), axis=1)
+    t_diverged = float(t_h[np.argmax(diverged)]) if diverged.any() else None
     for j, s in enumerate(STATE_NAMES):
         if s not in log.logged:
             continue
-        e = X_h[:, j] - L_h[:, j]
-        if s in _ANGLES:
-            e = _wrap(e)
-        span = float(np.nanmax(L_h[:, j]) - np.nanmin(L_h[:, j]))
-        rms = float(np.sqrt(np.mean(e**2)))
+        with np.errstate(over="ignore", invalid="ignore"):
+            e = X_h[:, j] - L_h[:, j]
+            if s in _ANGLES:
+                e = _wrap(e)
+            span = float(np.nanmax(L_h[:, j]) - np.nanmin(L_h[:, j]))
+            rms = float(np.sqrt(np.mean(e**2))) if t_diverged is None else math.nan
         nrmse[s] = rms / span if span > 0 else math.nan
 
     settings = {
@@ -507,10 +608,11 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
         "excitation_threshold": float(excitation_threshold),
         "holdout": float(holdout),
         "t_split_s": float(t[ks]),
-        "n_fit_samples": int(fit.sum()),
+        "n_fit_samples": int(n_fit),
         "holdout_simulation": f"RK4 of dynamics_theta, substeps <= {max_step:g} s, from the smoothed "
                               "state at the first hold-out sample",
         "nrmse": "rms(simulated - logged) / (max - min of logged) over the hold-out",
+        "holdout_diverged_at_s": t_diverged,
     }
     for a in (theta, std_error, rel_change):
         a.setflags(write=False)
@@ -532,6 +634,15 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
 
 # --------------------------------------------------------------------------------------------
 # writing the results
+
+
+def vessel_document(path) -> dict:
+    """The parsed vessel file with its ``extends`` chain resolved (the tables
+    :func:`rovctl.params.load_vessel` validates), as the base of the identified ``model.toml``: an
+    identified file in another folder cannot extend the original (``extends`` stays in its folder)."""
+    from .params import _read_vessel  # the resolver behind load_vessel; not public in rovctl.params yet
+
+    return _read_vessel(Path(path))
 
 
 def identified_vessel_document(document: Mapping, model, theta, source="<identified>") -> tuple[dict, list[str]]:
@@ -598,16 +709,17 @@ def write_identification(result: IdentificationResult, out_dir, model, document:
     atomically.
     """
     from .io import atomic_write, dump_toml, write_json, write_text
-    from .plotting import dof_panels_figure, figure_png_bytes
+    from .plotting import dof_panels_figure, figure_png_bytes, literal
 
     out_dir = Path(out_dir)
     doc, notes = identified_vessel_document(document, model, result.theta, str(out_dir / "model.toml"))
     text = "".join(f"# {line}\n" for line in header.splitlines()) + dump_toml(doc)
     data = result.to_dict()
     data["method"]["vessel_file_notes"] = notes
+    log_name = Path(str(result.settings.get("log", "log"))).name
     fig = dof_panels_figure(result.t_holdout, {"identified model, free simulation": result.X_holdout,
                                                "logged": result.logged_holdout},
-                            title="identification: free simulation over the hold-out")
+                            title=literal(f"identification from {log_name}: free simulation over the hold-out"))
     png = figure_png_bytes(fig)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {

@@ -12,6 +12,7 @@ import json
 import math
 import os
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
@@ -189,8 +190,32 @@ def write_csv(path, columns: Sequence[str], data, fmt: str = "%.10g") -> Path:
     return Path(path)
 
 
+def _csv_rows(path: Path):
+    """(file line number, row) of the non-blank rows of a CSV file, streamed."""
+    try:
+        # utf-8-sig: a spreadsheet's byte-order mark must not become part of the first column name
+        with path.open(newline="", encoding="utf-8-sig") as fh:
+            for i, r in enumerate(csv.reader(fh), start=1):
+                if "\0" in "".join(r):
+                    raise InputError("not a text CSV file (it holds NUL bytes)", path, f"row {i}")
+                if any(c.strip() for c in r):
+                    yield i, r
+    except UnicodeDecodeError:
+        raise InputError("not a text CSV file", path) from None
+    except csv.Error as exc:
+        raise InputError(f"not a CSV file ({exc})", path) from None
+
+
+#: rows per block of the row-by-row reader (memory ∝ the file, never more than one block extra)
+_CSV_BLOCK = 8192
+
+
 def read_csv_table(path) -> tuple[list[str], np.ndarray]:
     """Read a numeric CSV with a header row.
+
+    The file is read in bounded memory: numpy's C parser first (the array and nothing else), and
+    only if that fails a streamed row-by-row pass that finds the first bad row. An empty cell is NaN
+    (callers decide whether a column may hold one); a UTF-8 byte-order mark is ignored.
 
     Returns
     -------
@@ -200,56 +225,58 @@ def read_csv_table(path) -> tuple[list[str], np.ndarray]:
     Raises
     ------
     InputError
-        The file is missing, empty, not CSV, has a ragged or non-numeric row; the message names the
-        row (1-based, the header is row 1) and the column.
+        The file is missing, a folder, empty, not CSV, has a ragged or non-numeric row; the message
+        names the row (the file's line number, 1-based; the header is the first non-blank line) and
+        the column.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise InputError("file not found", path)
+    path = check_input_file(path)
+    rows = _csv_rows(path)
     try:
-        with path.open(newline="") as fh:
-            numbered = [(i, r) for i, r in enumerate(csv.reader(fh), start=1) if any(c.strip() for c in r)]
-    except UnicodeDecodeError:
-        raise InputError("not a text CSV file", path) from None
-    except csv.Error as exc:
-        raise InputError(f"not a CSV file ({exc})", path) from None
-    line_of = [i for i, _ in numbered]
-    rows = [r for _, r in numbered]
-    if not rows:
-        raise InputError("empty file, expected a header row and data rows", path)
-    header = [c.strip() for c in rows[0]]
+        header_line, first = next(rows)
+    except StopIteration:
+        raise InputError("empty file, expected a header row and data rows", path) from None
+    hkey = f"row {header_line}"
+    header = [c.strip() for c in first]
     if len(header) < 2 or any(not c for c in header):
-        raise InputError("not a CSV file with a header row of column names", path, "row 1")
+        raise InputError("not a CSV file with a header row of column names", path, hkey)
     if len(set(header)) != len(header):
         dup = sorted({c for c in header if header.count(c) > 1})
-        raise InputError(f"duplicate column(s) {', '.join(dup)}", path, "row 1")
+        raise InputError(f"duplicate column(s) {', '.join(dup)}", path, hkey)
     try:
         float(header[0])
-        raise InputError("the first row must be a header of column names, found numbers", path, "row 1")
+        raise InputError("the first row must be a header of column names, found numbers", path, hkey)
     except ValueError:
         pass
-    if len(rows) < 2:
-        raise InputError("no data rows after the header", path)
-    if all(len(r) == len(header) for r in rows[1:]):
-        try:  # fast path: numpy's C parser; any problem falls through to the row-by-row check
-            data = np.array([[float(c) for c in r] for r in rows[1:]], dtype=float)
+    try:  # fast path: numpy's C parser; any problem falls through to the row-by-row check
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # loadtxt warns (not raises) on a file without data rows
+            data = np.loadtxt(path, delimiter=",", skiprows=header_line, comments=None, quotechar='"',
+                              encoding="utf-8-sig", ndmin=2, dtype=float)
+        if data.shape[0] > 0 and data.shape[1] == len(header):
             return header, data
-        except ValueError:
-            pass
-    data = np.empty((len(rows) - 1, len(header)))
-    for k, row in enumerate(rows[1:]):
-        line = line_of[k + 1]  # the file's line number, blank lines included
+    except (ValueError, UserWarning, UnicodeDecodeError):
+        pass
+    blocks, block, k = [], np.empty((_CSV_BLOCK, len(header))), 0
+    for line, row in rows:
         if len(row) != len(header):
             raise InputError(f"has {len(row)} fields, the header has {len(header)}", path, f"row {line}")
         try:
-            data[k] = [float(cell) if cell.strip() != "" else np.nan for cell in row]
+            block[k] = [float(cell) if cell.strip() != "" else np.nan for cell in row]
         except ValueError:
             for j, cell in enumerate(row):
                 try:
                     float(cell) if cell.strip() != "" else None
                 except ValueError:
-                    raise InputError(f"column {header[j]!r} holds {cell!r}, not a number", path,
+                    raise InputError(f"column {header[j]!r} holds {cell[:40]!r}, not a number", path,
                                      f"row {line}") from None
+        k += 1
+        if k == _CSV_BLOCK:
+            blocks.append(block)
+            block, k = np.empty((_CSV_BLOCK, len(header))), 0
+    blocks.append(block[:k])
+    data = np.concatenate(blocks) if len(blocks) > 1 else blocks[0]
+    if data.shape[0] == 0:
+        raise InputError("no data rows after the header", path)
     return header, data
 
 

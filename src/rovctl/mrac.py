@@ -35,12 +35,12 @@ import casadi as ca
 import numpy as np
 
 from .codegen import NativeFunction, compile_functions
-from .config import Table
+from .config import REQUIRED, Field, Schema, Table, boolean, choice, list_of, number, string, vector
 from .errors import InputError
 from .io import read_toml, dump_toml, write_text
 from .model import VesselModel, kinematics_matrix
 
-__all__ = ["MRACConfig", "MRAC", "load_theta_file", "save_theta_file"]
+__all__ = ["MRAC_SCHEMA", "MRACConfig", "MRAC", "load_theta_file", "save_theta_file"]
 
 _GROUP_NAMES = ("M", "D_l", "D_q", "K_cd", "restoring", "w")
 
@@ -92,65 +92,53 @@ class MRACConfig:
 
     @classmethod
     def from_table(cls, t: Table) -> "MRACConfig":
-        gamma_raw = t.raw("Gamma", 0.5)
-        if isinstance(gamma_raw, (int, float)) and not isinstance(gamma_raw, bool):
-            if gamma_raw < 0:
-                raise InputError("must not be negative", t.source, t.key("Gamma"))
-            gamma = {g: float(gamma_raw) for g in _GROUP_NAMES}
-        else:
-            gt = t.sub("Gamma")
-            gamma = {g: gt.number(g, 0.5, min=0.0) for g in _GROUP_NAMES}
-            gt.finish()
-        adapt = t.raw("adapt", list(_GROUP_NAMES))
-        zero = t.raw("zero_groups", [])
-        for key, groups in (("adapt", adapt), ("zero_groups", zero)):
-            if not isinstance(groups, list) or any(g not in _GROUP_NAMES for g in groups):
-                raise InputError(f"must be a list of parameter groups from {', '.join(_GROUP_NAMES)}", t.source, t.key(key))
-        cfg = cls(
-            K_p=t.vector("K_p", 6, nonnegative=True),
-            K_d=t.vector("K_d", 6, nonnegative=True),
-            lambda_0=t.vector("lambda_0", 6, nonnegative=True),
-            Gamma=gamma,
-            dead_zone=t.number("dead_zone", 0.1, min=0.0),
-            sigma=t.number("sigma", 0.0, min=0.0),
-            projection=t.boolean("projection", False),
-            projection_fraction=t.number("projection_fraction", 1.0, min=0.0),
-            projection_floor=t.number("projection_floor", 50.0, min=0.0),
-            adapt=tuple(adapt),
-            zero_groups=tuple(zero),
-            theta_hat_init=t.string("theta_hat_init", "nominal"),
-            controlled=_dof_mask(t, "controlled_dofs"),
-        )
-        t.finish()
-        return cfg
+        """Validate a ``[controller.mrac]`` table (:data:`MRAC_SCHEMA`)."""
+        return cls.from_dict(t.data, t.source, t.path)
+
+    @classmethod
+    def from_dict(cls, d, source="<dict>", where: str = "controller.mrac") -> "MRACConfig":
+        """Validate a ``[controller.mrac]`` table (:data:`MRAC_SCHEMA`)."""
+        return cls(**MRAC_SCHEMA.parse(d, source, where))
 
     def to_dict(self) -> dict:
         """The table with every default filled in (for the resolved scenario.toml)."""
-        return {
-            "K_p": self.K_p.tolist(),
-            "K_d": self.K_d.tolist(),
-            "lambda_0": self.lambda_0.tolist(),
-            "Gamma": dict(self.Gamma),
-            "dead_zone": self.dead_zone,
-            "sigma": self.sigma,
-            "projection": self.projection,
-            "projection_fraction": self.projection_fraction,
-            "projection_floor": self.projection_floor,
-            "adapt": list(self.adapt),
-            "zero_groups": list(self.zero_groups),
-            "theta_hat_init": self.theta_hat_init,
-            "controlled_dofs": [d for d, c in zip(_DOFS, self.controlled) if c],
-        }
+        return MRAC_SCHEMA.dump(self)
 
 
 _DOFS = ("surge", "sway", "heave", "roll", "pitch", "yaw")
 
 
-def _dof_mask(t: Table, key: str) -> np.ndarray:
-    v = t.raw(key, list(_DOFS))
-    if not isinstance(v, list) or any(d not in _DOFS for d in v):
-        raise InputError(f"must be a list of DOF names from {', '.join(_DOFS)}", t.source, t.key(key))
-    return np.array([d in v for d in _DOFS])
+def _gamma(v, source, key) -> dict:
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        g = number(ge=0.0).check(v, source, key)
+        return {name: g for name in _GROUP_NAMES}
+    return Schema(key, {g: number(0.5, ge=0.0) for g in _GROUP_NAMES}).parse(v, source)
+
+
+def _gains(doc):
+    return vector(6, REQUIRED, doc, ge=0.0, broadcast=True)
+
+
+MRAC_SCHEMA = Schema("controller.mrac", {
+    "K_p": _gains("proportional gain diagonal (thesis §4.2)"),
+    "K_d": _gains("derivative gain diagonal"),
+    "lambda_0": _gains("λ₀ diagonal"),
+    "Gamma": Field("any", 0.5, "adaptation gain: one number, or a table per group M, D_l, D_q, K_cd, restoring, w",
+                   parser=_gamma, text="number ≥ 0 or table by group"),
+    "dead_zone": number(0.1, "dead zone on the tracking error s", ge=0.0),
+    "sigma": number(0.0, "σ-modification leakage (0: off)", ge=0.0),
+    "projection": boolean(False, "project θ̂ onto a box around the nominal θ"),
+    "projection_fraction": number(1.0, "half-width of the box as a fraction of |θ_nominal|", ge=0.0),
+    "projection_floor": number(50.0, "plus this absolute half-width", ge=0.0),
+    "adapt": list_of(choice(_GROUP_NAMES), list(_GROUP_NAMES), "parameter groups that adapt", convert=tuple),
+    "zero_groups": list_of(choice(_GROUP_NAMES), [], "groups removed from the controller (θ̂ = 0)",
+                           convert=tuple),
+    "theta_hat_init": string("nominal", '"nominal", "zero" or a θ file (rovctl run --save-theta)'),
+    "controlled_dofs": list_of(choice(_DOFS), list(_DOFS), "the DOFs under feedback", attr="controlled",
+                               convert=lambda v: np.array([d in v for d in _DOFS]),
+                               unparse=lambda m: [d for d, c in zip(_DOFS, m) if c]),
+}, doc="the thesis MRAC")
+"""The ``[controller.mrac]`` table, declared once."""
 
 
 def load_theta_file(path, model: VesselModel) -> np.ndarray:

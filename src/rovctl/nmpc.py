@@ -74,13 +74,14 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
+from .config import Field, Schema, boolean, choice, integer, number, table, vector
 from .errors import InputError
 from .integrators import rk4_step
 from .io import read_toml
 from .params import TAU_NAMES
 from .thrusters import force_bounds, thrust_configuration
 
-__all__ = ["NMPCConfig", "NMPCController", "dare_terminal_cost", "linear_discretisation"]
+__all__ = ["NMPC_SCHEMA", "NMPCConfig", "NMPCController", "dare_terminal_cost", "linear_discretisation"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -95,36 +96,6 @@ QP_SOLVERS = ("hpipm", "osqp", "qpoases", "qrqp")
 
 # --------------------------------------------------------------------------------------------
 # configuration
-
-
-def _vec(value, n: int, source, key: str, nonnegative: bool = True) -> tuple[float, ...]:
-    """A length-n tuple from a scalar (broadcast) or a list of n numbers."""
-    if isinstance(value, bool):
-        raise InputError(f"expected a number or a list of {n} numbers, got {value!r}", source, key)
-    if isinstance(value, (int, float)):
-        arr = np.full(n, float(value))
-    elif isinstance(value, (list, tuple, np.ndarray)):
-        try:
-            arr = np.asarray(value, dtype=float).ravel()
-        except (TypeError, ValueError):
-            raise InputError(f"expected {n} numbers, got {value!r}", source, key) from None
-        if arr.size != n:
-            raise InputError(f"expected {n} numbers, got {arr.size}", source, key)
-    else:
-        raise InputError(f"expected a number or a list of {n} numbers, got {value!r}", source, key)
-    if not np.all(np.isfinite(arr)):
-        raise InputError("values must be finite", source, key)
-    if nonnegative and np.any(arr < 0):
-        raise InputError("weights must be non-negative", source, key)
-    return tuple(float(v) for v in arr)
-
-
-_SCHEMA = {
-    "horizon": {"N", "dt", "rk4_substeps"},
-    "weights": {"eta", "nu", "effort", "rate", "rate_on", "terminal", "effort_reference"},
-    "solver": {"method", "qp", "max_iter", "tol", "qp_tol", "compile"},
-    "constraints": {"rate_limit"},
-}
 
 
 @dataclass(frozen=True)
@@ -200,90 +171,17 @@ class NMPCConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping, source="<dict>") -> "NMPCConfig":
-        """Build from the TOML layout ``[horizon] [weights] [solver] [constraints]``."""
+        """Build from the TOML layout ``[horizon] [weights] [solver] [constraints]`` (:data:`NMPC_SCHEMA`)."""
         if not isinstance(d, Mapping):
             raise InputError("expected a table", source)
-        for sec in d:
-            if sec not in _SCHEMA:
-                raise InputError(f"unknown section; allowed: {', '.join(_SCHEMA)}", source, sec)
-            if not isinstance(d[sec], Mapping):
-                raise InputError("expected a table", source, sec)
-            for k in d[sec]:
-                if k not in _SCHEMA[sec]:
-                    raise InputError(f"unknown key; allowed in [{sec}]: {', '.join(sorted(_SCHEMA[sec]))}",
-                                     source, f"{sec}.{k}")
-        h = d.get("horizon", {})
-        w = d.get("weights", {})
-        s = d.get("solver", {})
-        c = d.get("constraints", {})
-        base = cls()
-        kw = {"source": str(source)}
-        if "N" in h:
-            kw["N"] = _int(h["N"], source, "horizon.N", 1)
-        if "dt" in h:
-            kw["dt"] = _positive(h["dt"], source, "horizon.dt")
-        if "rk4_substeps" in h:
-            kw["rk4_substeps"] = _int(h["rk4_substeps"], source, "horizon.rk4_substeps", 1)
-        for key, attr, n in (("eta", "q_eta", 6), ("nu", "q_nu", 6), ("effort", "r_effort", None), ("rate", "r_rate", None)):
-            if key in w:
-                v = w[key]
-                # per thruster: one number for all, or one per thruster of the vessel (checked by
-                # the controller against the model's thruster count)
-                n_k = n if n is not None else (len(v) if isinstance(v, (list, tuple)) and len(v) else 1)
-                kw[attr] = _vec(v, n_k, source, f"weights.{key}")
-        if "terminal" in w:
-            t = w["terminal"]
-            if isinstance(t, str):
-                if t != "dare":
-                    raise InputError('expected "dare" or a non-negative factor of Q', source, "weights.terminal")
-                kw["terminal"] = t
-            elif isinstance(t, (int, float)) and not isinstance(t, bool) and t >= 0 and math.isfinite(t):
-                kw["terminal"] = float(t)
-            else:
-                raise InputError('expected "dare" or a non-negative factor of Q', source, "weights.terminal")
-        if "rate_on" in w:
-            if w["rate_on"] not in ("first", "horizon"):
-                raise InputError('expected "first" or "horizon"', source, "weights.rate_on")
-            kw["rate_on"] = w["rate_on"]
-        if "effort_reference" in w:
-            if w["effort_reference"] not in ("feedforward", "zero"):
-                raise InputError('expected "feedforward" or "zero"', source, "weights.effort_reference")
-            kw["effort_reference"] = w["effort_reference"]
-        if "method" in s:
-            if s["method"] not in SOLVERS:
-                raise InputError(f"unknown solver {s['method']!r}; use one of {', '.join(SOLVERS)}", source,
-                                 "solver.method")
-            kw["solver"] = s["method"]
-        if "qp" in s:
-            if s["qp"] not in QP_SOLVERS:
-                raise InputError(f"unknown QP solver {s['qp']!r}; use one of {', '.join(QP_SOLVERS)}", source,
-                                 "solver.qp")
-            if not ca.has_conic(s["qp"]):
-                raise InputError(f"this CasADi build has no {s['qp']!r} plugin", source, "solver.qp")
-            kw["qp_solver"] = s["qp"]
-        if "max_iter" in s:
-            kw["max_iter"] = _int(s["max_iter"], source, "solver.max_iter", 1)
-        if "tol" in s:
-            kw["tol"] = _positive(s["tol"], source, "solver.tol")
-        if "qp_tol" in s:
-            kw["qp_tol"] = _positive(s["qp_tol"], source, "solver.qp_tol")
-        if "compile" in s:
-            if not isinstance(s["compile"], bool):
-                raise InputError("expected true or false", source, "solver.compile")
-            kw["compile"] = s["compile"]
-        if "rate_limit" in c:
-            r = c["rate_limit"]
-            if r == "none":
-                kw["rate_limit"] = None
-            elif r == "vessel":
-                kw["rate_limit"] = "vessel"
-            else:
-                vals = _vec(r, 5, source, "constraints.rate_limit")
-                if min(vals) <= 0:
-                    raise InputError("rate limits must be positive (N/s)", source, "constraints.rate_limit")
-                kw["rate_limit"] = vals
-        cfg = cls(**{**{f.name: getattr(base, f.name) for f in fields(cls)}, **kw})
+        cfg = cls(**NMPC_SCHEMA.parse(d, source), source=str(source))
+        if not ca.has_conic(cfg.qp_solver):
+            raise InputError(f"this CasADi build has no {cfg.qp_solver!r} plugin", source, "solver.qp")
         return cfg
+
+    def to_dict(self) -> dict:
+        """The set-up as its TOML layout, every default filled in."""
+        return NMPC_SCHEMA.dump(self)
 
     @property
     def iterations(self) -> int:
@@ -297,16 +195,58 @@ class NMPCConfig:
         return dataclasses.replace(self, **changes)
 
 
-def _int(value, source, key, minimum) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise InputError(f"expected an integer ≥ {minimum}, got {value!r}", source, key)
-    return int(value)
+def _terminal(v, source, key):
+    if v == "dare":
+        return v
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0 and math.isfinite(v):
+        return float(v)
+    raise InputError('expected "dare" or a non-negative factor of Q', source, key)
 
 
-def _positive(value, source, key) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (value > 0) or not math.isfinite(value):
-        raise InputError(f"expected a positive number, got {value!r}", source, key)
-    return float(value)
+def _rate_limit(v, source, key):
+    if v in ("none", None):
+        return None
+    if v == "vessel":
+        return v
+    return tuple(float(x) for x in vector(5, gt=0.0, broadcast=True).check(v, source, key))
+
+
+def _weights(n, default, doc, unit, attr):
+    return vector(n, default, doc, unit=unit, ge=0.0, broadcast=True, attr=attr,
+                  convert=lambda a: tuple(float(x) for x in a))
+
+
+NMPC_SCHEMA = Schema("", {
+    "horizon": table(Schema("horizon", {
+        "N": integer(20, "horizon, steps", ge=1),
+        "dt": number(0.1, "prediction step", unit="s", gt=0.0),
+        "rk4_substeps": integer(1, "RK4 substeps per step of the prediction model", ge=1),
+    }, doc="prediction horizon"), flatten=True),
+    "weights": table(Schema("weights", {
+        "eta": _weights(6, [1000.0, 1000.0, 1000.0, 10.0, 10.0, 500.0], "weights on η − η_r", "1/m², 1/rad²",
+                        "q_eta"),
+        "nu": _weights(6, [100.0, 100.0, 100.0, 1.0, 1.0, 50.0], "weights on ν − ν_r", "s²/m², s²/rad²", "q_nu"),
+        "effort": _weights(None, [1e-3] * 5, "weights on u − u_r, one or one per thruster", "1/N²", "r_effort"),
+        "rate": _weights(None, [1e-2] * 5, "weights on u_k − u_{k−1}, one or one per thruster", "1/N²", "r_rate"),
+        "rate_on": choice(("first", "horizon"), "first", "rate term on u_0 − u_applied only, or on the horizon"),
+        "terminal": Field("any", "dare", '"dare" (DARE of the linearisation) or a factor c ≥ 0 with P = c·Q',
+                          parser=_terminal, text='`"dare"` or number ≥ 0'),
+        "effort_reference": choice(("feedforward", "zero"), "feedforward", "what u is penalised against"),
+    }, doc="cost"), flatten=True),
+    "solver": table(Schema("solver", {
+        "method": choice(SOLVERS, "rti", "real-time iteration, IPOPT to convergence, or sqpmethod", attr="solver"),
+        "qp": choice(QP_SOLVERS, "hpipm", "QP solver of rti / sqp", attr="qp_solver"),
+        "max_iter": integer(None, "iterations per sample (default: 1 for rti/sqp, 500 for ipopt)", ge=1),
+        "tol": number(1e-8, "IPOPT / sqpmethod tolerance", gt=0.0),
+        "qp_tol": number(1e-6, "QP residual tolerance (relative)", gt=0.0),
+        "compile": boolean(False, "compile the RTI preparation to C (cached)"),
+    }, doc="solver"), flatten=True),
+    "constraints": table(Schema("constraints", {
+        "rate_limit": Field("any", None, 'thruster rate limits: "none", "vessel" or 5 positive numbers',
+                            unit="N/s", parser=_rate_limit, text='`"none"`, `"vessel"` or 5 numbers > 0'),
+    }, doc="constraints"), flatten=True),
+}, doc="an NMPC set-up (mpc/*.toml)")
+"""The NMPC set-up file, declared once: parsing, the resolved dump and the docs."""
 
 
 # --------------------------------------------------------------------------------------------

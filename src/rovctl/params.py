@@ -14,6 +14,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .config import REQUIRED, Field, Schema, list_of, matrix, number, string, table, vector
 from .errors import InputError
 from .io import read_toml
 
@@ -24,6 +25,7 @@ __all__ = [
     "VesselParameters",
     "load_vessel",
     "parse_vessel",
+    "VESSEL",
     "DOF_NAMES",
     "ETA_NAMES",
     "NU_NAMES",
@@ -124,6 +126,8 @@ class VesselParameters:
         The file the parameters came from (or ``"<dict>"``).
     extra : dict
         Sections of the file owned by other modules (e.g. ``umbilical``), validated there.
+    files : tuple of str
+        Absolute paths of every file read: the vessel file, then its ``extends`` chain.
     """
 
     name: str
@@ -145,6 +149,7 @@ class VesselParameters:
     description: str = ""
     source: str = "<dict>"
     extra: Mapping[str, Any] = field(default_factory=dict)
+    files: tuple = ()
 
     @property
     def thruster_names(self) -> tuple[str, ...]:
@@ -170,56 +175,7 @@ class VesselParameters:
 # schema
 
 
-def _section(data: Mapping, name: str, src, keys: dict[str, bool]) -> dict:
-    """Return section ``name`` after checking it has exactly the allowed keys.
-
-    ``keys`` maps allowed key → required.
-    """
-    if name not in data:
-        raise InputError("missing section", src, f"[{name}]")
-    sec = data[name]
-    if not isinstance(sec, Mapping):
-        raise InputError("must be a table", src, f"[{name}]")
-    _check_keys(sec, src, name, keys)
-    return dict(sec)
-
-
-def _check_keys(sec: Mapping, src, where: str, keys: dict[str, bool]) -> None:
-    for k in sec:
-        if k not in keys:
-            raise InputError(f"unknown key (allowed: {', '.join(keys)})", src, f"{where}.{k}")
-    for k, required in keys.items():
-        if required and k not in sec:
-            raise InputError("missing key", src, f"{where}.{k}")
-
-
-def _vector(value, src, key: str, n: int) -> np.ndarray:
-    try:
-        a = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(f"must be a list of {n} numbers", src, key) from None
-    if a.shape != (n,):
-        raise InputError(f"must be a list of {n} numbers, got shape {a.shape}", src, key)
-    if not np.all(np.isfinite(a)):
-        raise InputError("must be finite numbers", src, key)
-    return a
-
-
-def _scalar(value, src, key: str, positive: bool = False, nonnegative: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InputError(f"must be a number, got {value!r}", src, key)
-    v = float(value)
-    if not np.isfinite(v) and not (v == np.inf and nonnegative):
-        raise InputError("must be finite", src, key)
-    if positive and v <= 0:
-        raise InputError(f"must be positive, got {v}", src, key)
-    if nonnegative and v < 0:
-        raise InputError(f"must not be negative, got {v}", src, key)
-    return v
-
-
-def _unit(value, src, key: str) -> np.ndarray:
-    d = _vector(value, src, key, 3)
+def _unit(d: np.ndarray, src, key: str) -> np.ndarray:
     n = np.linalg.norm(d)
     if n < 1e-9:
         raise InputError("direction must not be zero", src, key)
@@ -228,37 +184,74 @@ def _unit(value, src, key: str) -> np.ndarray:
     return d / n
 
 
-def _direction_from_deg(value, src, key: str) -> np.ndarray:
-    a = _vector(value, src, key, 2)
+def _direction_from_deg(a: np.ndarray) -> np.ndarray:
     az, el = np.radians(a)
     # azimuth about body z (positive to starboard), elevation positive downwards (towards +z)
     return np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
 
 
-_THRUSTER_KEYS = {
-    "name": True,
-    "position": True,
-    "direction": False,
-    "direction_deg": False,
-    "h_forward": True,
-    "h_reverse": True,
-    "time_constant": False,
-    "rate_limit": False,
-}
-_SONAR_KEYS = {"name": True, "position": True, "direction": True, "max_range": True}
-_TOP_KEYS = {
-    "vessel",
-    "inertia",
-    "damping",
-    "restoring",
-    "cable",
-    "disturbance",
-    "propulsion",
-    "thrusters",
-    "sonars",
-    "camera",
-    "umbilical",
-}
+THRUSTER = Schema("thrusters", {
+    "name": string(REQUIRED, "an identifier, unique in the vessel"),
+    "position": vector(3, REQUIRED, "position in the body frame", unit="m"),
+    "direction": vector(3, None, "unit vector of positive thrust, body frame (or direction_deg)"),
+    "direction_deg": vector(2, None, "[azimuth, elevation] of positive thrust (or direction)", unit="deg"),
+    "h_forward": number(REQUIRED, "force→speed map n = h·√u for u ≥ 0", unit="rpm/√N", gt=0.0),
+    "h_reverse": number(REQUIRED, "the same for u < 0", unit="rpm/√N", gt=0.0),
+    "time_constant": number(0.0, "first-order thruster lag (0: none)", unit="s", ge=0.0),
+    "rate_limit": number(np.inf, "largest |du/dt| (inf: none)", unit="N/s", ge=0.0, allow_inf=True),
+}, doc="one thruster ([[thrusters]])")
+
+SONAR = Schema("sonars", {
+    "name": string(REQUIRED, "beam name"),
+    "position": vector(3, REQUIRED, "position in the body frame", unit="m"),
+    "direction": vector(3, REQUIRED, "unit vector of the beam, body frame"),
+    "max_range": number(REQUIRED, "maximum range", unit="m", gt=0.0),
+}, doc="one downward sonar beam ([[sonars]])")
+
+CAMERA = Schema("camera", {
+    "position": vector(3, REQUIRED, "position in the body frame", unit="m"),
+    "fov_across_deg": number(REQUIRED, "full field of view across track", unit="deg", gt=0.0, lt=180.0),
+    "fov_along_deg": number(REQUIRED, "full field of view along track", unit="deg", gt=0.0, lt=180.0),
+}, doc="survey camera")
+
+VESSEL = Schema("", {
+    "vessel": table(Schema("vessel", {
+        "name": string(REQUIRED, "vessel name"),
+        "description": string("", "one line for people"),
+        "extends": string(None, "another vessel file in the same folder to start from"),
+        "without_thrusters": list_of(string(), None, "thrusters of the base to drop (with extends)"),
+    }, doc="identity"), default=REQUIRED),
+    "inertia": table(Schema("inertia", {
+        "M": matrix((6, 6), REQUIRED, "system inertia matrix M_RB + M_A, symmetric positive definite",
+                    unit="kg, kg·m, kg·m²"),
+        "M_A_diagonal": vector(6, [0.0] * 6, "added-mass diagonal (extended model's C_A)", unit="kg, kg·m²"),
+    }, doc="inertia (thesis §4.2.1)"), default=REQUIRED),
+    "damping": table(Schema("damping", {
+        "D_l": vector(6, REQUIRED, "linear damping diagonal (≥ 0)", unit="N·s/m, N·m·s/rad"),
+        "D_q": vector(6, REQUIRED, "quadratic damping diagonal (≥ 0)", unit="N·s²/m², N·m·s²/rad²"),
+    }, doc="damping"), default=REQUIRED),
+    "restoring": table(Schema("restoring", {
+        "W": number(REQUIRED, "weight", unit="N", ge=0.0),
+        "B": number(REQUIRED, "buoyancy", unit="N", ge=0.0),
+        "r_g": vector(3, REQUIRED, "centre of gravity, body frame", unit="m"),
+        "r_b": vector(3, REQUIRED, "centre of buoyancy, body frame", unit="m"),
+    }, doc="restoring forces"), default=REQUIRED),
+    "cable": table(Schema("cable", {
+        "K_cd": vector(6, REQUIRED, "cable spring diagonal (thesis sign convention)", unit="N/m, N·m/rad"),
+        "eta_cd": vector(6, [0.0] * 6, "umbilical end point η_cd", unit="m, rad"),
+    }, doc="umbilical spring"), default=REQUIRED),
+    "disturbance": table(Schema("disturbance", {
+        "w": vector(6, REQUIRED, "constant environmental disturbance", unit="N, N·m"),
+    }, doc="disturbance"), default=REQUIRED),
+    "propulsion": table(Schema("propulsion", {
+        "rpm_max": number(REQUIRED, "thruster speed limit", unit="rpm", gt=0.0),
+    }, doc="propulsion"), default=REQUIRED),
+    "thrusters": list_of(THRUSTER, REQUIRED, "the thrusters ([[thrusters]], at least one)"),
+    "sonars": list_of(SONAR, [], "the sonar beams ([[sonars]])"),
+    "camera": table(CAMERA, default=None),
+    "umbilical": Field("any", None, "the MoorDyn tether (rovctl.umbilical)"),
+}, doc="a vessel file (models/*.toml)")
+"""The vessel file, declared once (parsing and docs)."""
 
 
 def parse_vessel(data: Mapping, source="<dict>") -> VesselParameters:
@@ -272,120 +265,64 @@ def parse_vessel(data: Mapping, source="<dict>") -> VesselParameters:
         Name used in error messages.
     """
     src = source
-    for k in data:
-        if k not in _TOP_KEYS:
-            raise InputError(f"unknown section (allowed: {', '.join(sorted(_TOP_KEYS))})", src, k)
-    vessel = _section(data, "vessel", src, {"name": True, "description": False})
-    if not isinstance(vessel["name"], str) or not vessel["name"].strip():
+    if isinstance(data, Mapping):
+        for name, f in VESSEL.fields.items():
+            if f.kind == "table" and f.default is REQUIRED and name not in data:
+                raise InputError("missing section", src, f"[{name}]")
+    v = VESSEL.parse(data, src)
+    vessel = v["vessel"]
+    if not vessel["name"].strip():
         raise InputError("must be a non-empty string", src, "vessel.name")
+    if vessel["extends"] is not None or vessel["without_thrusters"] is not None:
+        raise InputError("is resolved when the file is read (use load_vessel)", src, "vessel.extends")
+    inertia, damping, rest = v["inertia"], v["damping"], v["restoring"]
 
-    inertia = _section(data, "inertia", src, {"M": True, "M_A_diagonal": False})
-    try:
-        M = np.array(inertia["M"], dtype=float)
-    except (TypeError, ValueError):
-        raise InputError("must be a 6×6 list of lists of numbers", src, "inertia.M") from None
-    if M.shape != (6, 6):
-        raise InputError(f"must be 6×6, got shape {M.shape}", src, "inertia.M")
-    if not np.all(np.isfinite(M)):
-        raise InputError("must be finite numbers", src, "inertia.M")
-    M_A = _vector(inertia.get("M_A_diagonal", [0.0] * 6), src, "inertia.M_A_diagonal", 6)
-
-    damping = _section(data, "damping", src, {"D_l": True, "D_q": True})
-    D_l = _vector(damping["D_l"], src, "damping.D_l", 6)
-    D_q = _vector(damping["D_q"], src, "damping.D_q", 6)
-
-    rest = _section(data, "restoring", src, {"W": True, "B": True, "r_g": True, "r_b": True})
-    W = _scalar(rest["W"], src, "restoring.W", nonnegative=True)
-    B = _scalar(rest["B"], src, "restoring.B", nonnegative=True)
-    r_g = _vector(rest["r_g"], src, "restoring.r_g", 3)
-    r_b = _vector(rest["r_b"], src, "restoring.r_b", 3)
-
-    cable = _section(data, "cable", src, {"K_cd": True, "eta_cd": False})
-    K_cd = _vector(cable["K_cd"], src, "cable.K_cd", 6)
-    eta_cd = _vector(cable.get("eta_cd", [0.0] * 6), src, "cable.eta_cd", 6)
-
-    dist = _section(data, "disturbance", src, {"w": True})
-    w = _vector(dist["w"], src, "disturbance.w", 6)
-
-    prop = _section(data, "propulsion", src, {"rpm_max": True})
-    rpm_max = _scalar(prop["rpm_max"], src, "propulsion.rpm_max", positive=True)
-
-    raw_thr = data.get("thrusters")
-    if not isinstance(raw_thr, list) or not raw_thr:
+    if not v["thrusters"]:
         raise InputError("missing or empty array of tables [[thrusters]]", src, "thrusters")
     thrusters = []
-    for i, t in enumerate(raw_thr):
-        where = f"thrusters[{i}]"
-        if not isinstance(t, Mapping):
-            raise InputError("must be a table", src, where)
-        _check_keys(t, src, where, _THRUSTER_KEYS)
+    for i, t in enumerate(v["thrusters"]):
         name = t["name"]
-        if not isinstance(name, str) or not name.isidentifier():
-            raise InputError(f"name must be an identifier, got {name!r}", src, f"{where}.name")
+        if not name.isidentifier():
+            raise InputError(f"name must be an identifier, got {name!r}", src, f"thrusters[{i}].name")
         where = f"thrusters.{name}"
-        if ("direction" in t) == ("direction_deg" in t):
+        if (t["direction"] is None) == (t["direction_deg"] is None):
             raise InputError("give exactly one of direction, direction_deg", src, where)
-        d = _unit(t["direction"], src, f"{where}.direction") if "direction" in t else _direction_from_deg(
-            t["direction_deg"], src, f"{where}.direction_deg"
-        )
-        thrusters.append(
-            Thruster(
-                name=name,
-                position=_readonly(_vector(t["position"], src, f"{where}.position", 3)),
-                direction=_readonly(d),
-                h_forward=_scalar(t["h_forward"], src, f"{where}.h_forward", positive=True),
-                h_reverse=_scalar(t["h_reverse"], src, f"{where}.h_reverse", positive=True),
-                time_constant=_scalar(t.get("time_constant", 0.0), src, f"{where}.time_constant", nonnegative=True),
-                rate_limit=_scalar(t.get("rate_limit", float("inf")), src, f"{where}.rate_limit", nonnegative=True),
-            )
-        )
+        d = (_unit(t["direction"], src, f"{where}.direction") if t["direction"] is not None
+             else _direction_from_deg(t["direction_deg"]))
+        thrusters.append(Thruster(name=name, position=_readonly(t["position"]), direction=_readonly(d),
+                                  h_forward=t["h_forward"], h_reverse=t["h_reverse"],
+                                  time_constant=t["time_constant"], rate_limit=t["rate_limit"]))
     names = [t.name for t in thrusters]
     if len(set(names)) != len(names):
         raise InputError("thruster names must be unique", src, "thrusters")
 
-    sonars = []
-    for i, s in enumerate(data.get("sonars", [])):
-        where = f"sonars[{i}]"
-        if not isinstance(s, Mapping):
-            raise InputError("must be a table", src, where)
-        _check_keys(s, src, where, _SONAR_KEYS)
-        where = f"sonars.{s['name']}"
-        sonars.append(
-            Sonar(
-                name=str(s["name"]),
-                position=_readonly(_vector(s["position"], src, f"{where}.position", 3)),
-                direction=_readonly(_unit(s["direction"], src, f"{where}.direction")),
-                max_range=_scalar(s["max_range"], src, f"{where}.max_range", positive=True),
-            )
-        )
-
+    sonars = tuple(Sonar(name=s["name"], position=_readonly(s["position"]),
+                         direction=_readonly(_unit(s["direction"], src, f"sonars[{i}].direction")),
+                         max_range=s["max_range"]) for i, s in enumerate(v["sonars"]))
     camera = None
-    if "camera" in data:
-        cam = _section(data, "camera", src, {"position": True, "fov_across_deg": True, "fov_along_deg": True})
-        fa = _scalar(cam["fov_across_deg"], src, "camera.fov_across_deg", positive=True)
-        fl = _scalar(cam["fov_along_deg"], src, "camera.fov_along_deg", positive=True)
-        if fa >= 180 or fl >= 180:
-            raise InputError("field of view must be below 180 degrees", src, "camera")
-        camera = Camera(_readonly(_vector(cam["position"], src, "camera.position", 3)), np.radians(fa), np.radians(fl))
+    if v["camera"] is not None:
+        cam = v["camera"]
+        camera = Camera(_readonly(cam["position"]), np.radians(cam["fov_across_deg"]),
+                        np.radians(cam["fov_along_deg"]))
 
-    extra = {k: data[k] for k in ("umbilical",) if k in data}
+    extra = {"umbilical": v["umbilical"]} if v["umbilical"] is not None else {}
     params = VesselParameters(
         name=vessel["name"],
-        description=str(vessel.get("description", "")),
-        M=_readonly(M),
-        M_A_diagonal=_readonly(M_A),
-        D_l=_readonly(D_l),
-        D_q=_readonly(D_q),
-        K_cd=_readonly(K_cd),
-        eta_cd=_readonly(eta_cd),
-        w=_readonly(w),
-        W=W,
-        B=B,
-        r_g=_readonly(r_g),
-        r_b=_readonly(r_b),
-        rpm_max=rpm_max,
+        description=vessel["description"],
+        M=_readonly(inertia["M"]),
+        M_A_diagonal=_readonly(inertia["M_A_diagonal"]),
+        D_l=_readonly(damping["D_l"]),
+        D_q=_readonly(damping["D_q"]),
+        K_cd=_readonly(v["cable"]["K_cd"]),
+        eta_cd=_readonly(v["cable"]["eta_cd"]),
+        w=_readonly(v["disturbance"]["w"]),
+        W=rest["W"],
+        B=rest["B"],
+        r_g=_readonly(rest["r_g"]),
+        r_b=_readonly(rest["r_b"]),
+        rpm_max=v["propulsion"]["rpm_max"],
         thrusters=tuple(thrusters),
-        sonars=tuple(sonars),
+        sonars=sonars,
         camera=camera,
         source=str(source),
         extra=extra,
@@ -411,7 +348,7 @@ def _validate_physics(p: VesselParameters, src) -> None:
             raise InputError(f"damping must not be negative (entry {k + 1} is {v[k]})", src, f"damping.{key}")
 
 
-def _read_vessel(path: Path, _seen=()) -> dict:
+def _read_vessel(path: Path, _seen=(), _files: list | None = None) -> dict:
     """A vessel file's tables with ``[vessel] extends = "base.toml"`` resolved.
 
     The extending file keeps every table of its base and replaces what it sets: a table key by key,
@@ -420,6 +357,8 @@ def _read_vessel(path: Path, _seen=()) -> dict:
     as the AUV layout without the lateral thruster).
     """
     data = read_toml(path)
+    if _files is not None:
+        _files.append(str(Path(path).resolve()))
     vessel = data.get("vessel")
     if not isinstance(vessel, Mapping) or "extends" not in vessel:
         if isinstance(vessel, Mapping) and "without_thrusters" in vessel:
@@ -433,9 +372,16 @@ def _read_vessel(path: Path, _seen=()) -> dict:
     base_path = (path.parent / base_name).resolve()
     if base_path in _seen or base_path == path.resolve():
         raise InputError(f"{base_name!r} extends itself (a cycle)", path, "vessel.extends")
+    if base_path.parent != path.resolve().parent:
+        raise InputError("the base vessel file must be in the same folder", path, "vessel.extends")
     if not base_path.is_file():
         raise InputError(f"base vessel file {base_name!r} not found", path, "vessel.extends")
-    base = _read_vessel(base_path, _seen + (path.resolve(),))
+    try:
+        base = _read_vessel(base_path, _seen + (path.resolve(),), _files)
+    except InputError as exc:  # name the file that points to the base, and the key that does
+        if exc.source == str(path) and exc.key == "vessel.extends":
+            raise
+        raise InputError(f"base vessel file {base_name!r}: {exc}", path, "vessel.extends") from None
     merged = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in base.items()}
     for k, v in data.items():
         if k == "vessel":
@@ -466,4 +412,6 @@ def load_vessel(path) -> VesselParameters:
         symmetric positive definite, a negative damping entry.
     """
     path = Path(path)
-    return parse_vessel(_read_vessel(path), source=str(path))
+    files: list = []
+    params = parse_vessel(_read_vessel(path, _files=files), source=str(path))
+    return dataclasses.replace(params, files=tuple(files))

@@ -31,12 +31,12 @@ from typing import Mapping
 import numpy as np
 
 from .errors import InputError
-from .integrators import rk4_step_variable, simulate
+from .integrators import rk4_step_variable
 from .io import read_csv_table, write_csv, write_json, atomic_write
 from .params import STATE_NAMES, TAU_NAMES
 from .thrusters import rpm_to_force, thrust_configuration
 
-__all__ = ["ReplayLog", "ReplayResult", "read_log", "replay_log", "write_replay", "parse_x0", "compare"]
+__all__ = ["ReplayLog", "ReplayResult", "read_log", "replay_log", "write_replay", "parse_x0", "compare", "simulate_zoh", "MAX_SUBSTEPS"]
 
 _ANGLES = ("phi", "theta", "psi")
 
@@ -231,12 +231,93 @@ def compare(X, logged: Mapping[str, np.ndarray]) -> dict:
     return out
 
 
-def _substeps(t, max_step):
-    """Per interval the number of equal RK4 substeps n_k = ⌈Δt_k / max_step⌉ and their length."""
+#: largest number of RK4 substeps of one replay (≈ 10 µs each: a couple of minutes of computing).
+#: A log whose gaps need more (a 10⁹ s gap at 0.01 s is 10¹¹ substeps, and a zero-order hold over
+#: days says nothing about the model anyway) is refused, naming the row of the longest gap.
+MAX_SUBSTEPS = 10_000_000
+#: substeps per integrator call: memory is bounded by this, not by the length of a gap
+_BLOCK = 1000
+
+
+def _substeps(t, max_step, source="<log>", row_offset: int = 2, max_substeps: int = MAX_SUBSTEPS):
+    """Per interval the number of equal RK4 substeps n_k = ⌈Δt_k / max_step⌉ and their length.
+
+    Raises
+    ------
+    InputError
+        When the substeps of all intervals exceed ``max_substeps``; names the row (``row_offset`` is
+        the file row of ``t[0]``) that ends the longest interval.
+    """
     dt = np.diff(t)
-    # the 1e-9 slack keeps Δt = max_step (to rounding) at one substep instead of two
-    n = np.maximum(1, np.ceil(dt / max_step * (1 - 1e-9))).astype(int)
+    # the 1e-9 slack keeps Δt = max_step (to rounding) at one substep instead of two; counted in
+    # floating point first so that a huge gap or a tiny max_step cannot overflow the integer count
+    n_float = np.maximum(1.0, np.ceil(dt / max_step * (1 - 1e-9)))
+    total = float(n_float.sum())
+    if not total <= max_substeps:
+        k = int(np.argmax(dt))
+        raise InputError(f"the gap of {dt[k]:.6g} s before this row (t = {t[k + 1]:.10g} s) makes the replay "
+                         f"{total:.3g} RK4 substeps of at most {max_step:g} s, over the limit of "
+                         f"{max_substeps:.0e}; split the log at the gap or raise --max-step", source,
+                         f"row {k + 1 + row_offset}")
+    n = n_float.astype(np.int64)
     return n, dt / n
+
+
+def simulate_zoh(step, x0, t, tau_rows, max_step: float, held=(), source="<log>", row_offset: int = 2):
+    """States at the sample times ``t`` of ``step(x, tau, *held, dt)`` with τ held over each interval.
+
+    Each interval [t_k, t_k+1) is integrated with ⌈Δt_k / max_step⌉ equal substeps
+    (:func:`_substeps`) in calls of at most ``_BLOCK`` substeps, so memory is bounded by the block
+    and the number of samples, never by the length of a gap.
+
+    Parameters
+    ----------
+    step : ca.Function
+        ``step(x, tau, *held, dt) -> x_next`` (e.g. :func:`rovctl.integrators.rk4_step_variable`).
+    x0 : ndarray, shape (12,)
+    t : ndarray, shape (n,)
+        Strictly increasing sample times, s.
+    tau_rows : ndarray, shape (n, 6)
+        Input of each row (the last row's is not used).
+    max_step : float
+        Largest substep, s.
+    held : sequence of ndarray
+        Further inputs of ``step``, constant over the whole simulation (e.g. θ).
+    source, row_offset
+        For the error of :func:`_substeps`.
+
+    Returns
+    -------
+    X : ndarray, shape (n, 12)
+        X[0] = x0; X[k] the state at t_k.
+    n_sub : ndarray of int, shape (n - 1,)
+        Substeps per interval.
+    """
+    from .integrators import many_steps
+
+    n_sub, h = _substeps(t, max_step, source, row_offset)
+    x = np.asarray(x0, dtype=float).ravel()
+    X = np.empty((t.size, x.size))
+    X[0] = x
+    ends = np.cumsum(n_sub)  # global index (exclusive) of each interval's last substep
+    total = int(ends[-1]) if ends.size else 0
+    held_cols = [np.asarray(a, dtype=float).reshape(-1, 1) for a in held]
+    functions: dict[int, object] = {}
+    start = 0
+    while start < total:
+        m = min(_BLOCK, total - start)
+        F = functions.get(m) or functions.setdefault(m, many_steps(step, m))
+        k = np.searchsorted(ends, np.arange(start, start + m), side="right")  # interval of each substep
+        Xb = np.array(F(x, tau_rows[k].T, *held_cols, h[k][None, :]))
+        # intervals that end in this block: their last substep is ends[i] − 1
+        i0, i1 = np.searchsorted(ends, start, side="right"), np.searchsorted(ends, start + m, side="right")
+        X[i0 + 1 : i1 + 1] = Xb[:, ends[i0:i1] - 1 - start].T
+        x = Xb[:, -1]
+        if not np.all(np.isfinite(x)):  # diverged: stop here, the rest would be NaN too
+            X[i1 + 1:] = np.nan  # rows not reached (np.empty left them undefined)
+            break
+        start += m
+    return X, n_sub
 
 
 def replay_log(path_or_table, model, x0=None, max_step: float = 0.01, inputs: str = "auto") -> ReplayResult:
@@ -279,13 +360,8 @@ def replay_log(path_or_table, model, x0=None, max_step: float = 0.01, inputs: st
             raise InputError(f"no initial state: the log lacks column(s) {', '.join(missing)}; give --x0",
                              log.source, f"column {missing[0]!r}")
         x_init = np.array([log.logged[s][0] for s in STATE_NAMES])
-    n_sub, h = _substeps(log.t, max_step)
-    tau_sub = np.repeat(log.tau[:-1], n_sub, axis=0)  # zero-order hold over each interval
-    h_sub = np.repeat(h, n_sub)[:, None]
     step = rk4_step_variable(model.dynamics)
-    traj = simulate(step, x_init, [tau_sub, h_sub])
-    ends = np.concatenate([[0], np.cumsum(n_sub)])
-    X = traj[ends]
+    X, n_sub = simulate_zoh(step, x_init, log.t, log.tau, max_step, source=log.source)
     if not np.all(np.isfinite(X)):
         k = int(np.flatnonzero(~np.all(np.isfinite(X), axis=1))[0])
         raise InputError(f"the simulation diverged (non-finite state at t = {log.t[k]:.6g} s)", log.source,
@@ -323,16 +399,16 @@ def write_replay(result: ReplayResult, out_dir) -> dict:
     dict
         ``{"csv": path, "json": path, "png": path}``.
     """
-    from .plotting import dof_panels_figure, figure_png_bytes
+    from .io import check_output_dir
+    from .plotting import dof_panels_figure, figure_png_bytes, literal
 
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise InputError("exists and is not a folder", out_dir)
+    out_dir = check_output_dir(out_dir, "--out")
     series = {"simulated": result.X}
     if np.any(np.isfinite(result.logged)):
         series["logged"] = result.logged
-    title = f"replay of {Path(result.info.get('source', 'log')).name}: {result.info.get('model', '')} " \
-            f"({result.info.get('form', '')} model)"
+    # the file and vessel names are the user's: shown literally, never read as mathtext
+    title = literal(f"replay of {Path(result.info.get('source', 'log')).name}: {result.info.get('model', '')} "
+                    f"({result.info.get('form', '')} model)")
     png = figure_png_bytes(dof_panels_figure(result.t, series, title))
     doc = {
         "definition": "e = simulated - logged at the log times (angle errors wrapped to (-pi, pi]); "

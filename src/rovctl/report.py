@@ -15,6 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .params import DOF_NAMES, ETA_NAMES, NU_NAMES, TAU_NAMES  # noqa: E402
+from .plotting import literal  # noqa: E402
 
 __all__ = ["plot_run", "plot_panels"]
 
@@ -53,6 +54,20 @@ def plot_panels(t, series: dict, labels, units, path, title: str, ncols: int = 2
     _save(fig, Path(path))
 
 
+def _shade_modes(axes, t, mode) -> None:
+    """Shade the supervisor's safe state (orange) and the aborted mission (grey) on every panel."""
+    if mode is None or not np.any(mode > 0):
+        return
+    for value, colour, label in ((1, "orange", "safe state"), (2, "0.5", "aborted")):
+        on = np.r_[False, mode == value, False]
+        starts, ends = np.flatnonzero(np.diff(on.astype(int)) == 1), np.flatnonzero(np.diff(on.astype(int)) == -1)
+        for i, (a, b) in enumerate(zip(starts, ends)):
+            for j, ax in enumerate(axes):
+                ax.axvspan(t[a], t[min(b, len(t) - 1)], color=colour, alpha=0.25, lw=0,
+                           label=label if (i == 0 and j == 0) else None)
+    axes[0].legend(fontsize=8)
+
+
 def _cols(result, names):
     idx = [result.columns.index(n) for n in names]
     return result.data[:, idx]
@@ -85,7 +100,7 @@ def plot_run(out_dir, result) -> list[Path]:
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
     ax.legend()
-    ax.set_title(f"{result.scenario.name}: path in the horizontal plane")
+    ax.set_title(f"{literal(result.scenario.name)}: path in the horizontal plane")
     _save(fig, out / "xy_path.png")
     written.append(out / "xy_path.png")
 
@@ -182,8 +197,9 @@ def _plot_survey(out: Path, result, t, eta) -> list[Path]:
     ax.set_xlabel("y (east) [m]")
     ax.set_ylabel("x (north) [m]")
     ax.set_aspect("equal", adjustable="datalim")
-    frac = result.metrics.get("coverage_fraction", float("nan"))
-    ax.set_title(f"{result.scenario.name}: path over the seabed, coverage {frac:.1%}")
+    frac = result.metrics.get("coverage_fraction")
+    frac_text = "n/a" if frac is None else f"{frac:.2%}"
+    ax.set_title(f"{literal(result.scenario.name)}: path over the seabed, coverage {frac_text}")
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     _save(fig, out / "survey_map.png")
@@ -206,9 +222,14 @@ def _plot_survey(out: Path, result, t, eta) -> list[Path]:
     axes[2].plot(t, d[:, c.index("cross_track")])
     axes[2].set_ylabel("cross-track [m]")
     axes[2].set_xlabel("t [s]")
+    floor = getattr(result.scenario.supervisor, "min_altitude", None)
+    if floor is not None:
+        axes[0].axhline(floor, color="r", lw=0.8, ls=":", label=f"supervisor floor {floor:g} m")
+        axes[0].legend(fontsize=8)
+    _shade_modes(axes, t, d[:, c.index("mode")] if "mode" in c else None)
     for ax in axes:
         ax.grid(alpha=0.3)
-    fig.suptitle("Bottom following: altitude profile")
+    fig.suptitle(f"{literal(result.scenario.name)}: bottom following, altitude profile")
     fig.tight_layout()
     _save(fig, out / "altitude.png")
     written.append(out / "altitude.png")

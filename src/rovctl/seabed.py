@@ -30,9 +30,11 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Seabed", "SeabedConfig", "SEABED_TYPES", "make_seabed", "survey_extent"]
+__all__ = ["Seabed", "SeabedConfig", "SEABED_TYPES", "MAX_CELLS", "make_seabed", "survey_extent"]
 
 SEABED_TYPES = ("synthetic", "file", "plane")
+MAX_CELLS = 4_000_000
+"""Largest generated seabed grid, nodes (32 MB of float64 per array): ``spacing`` beyond it is an error."""
 
 
 def _spacing_pair(spacing, source, key) -> tuple[float, float]:
@@ -775,7 +777,19 @@ class SeabedConfig:
             out["slope_deg"] = sd
             out["downhill_heading_deg"] = float(_num(d, "downhill_heading_deg", src, 0.0))
         cfg = cls(**out)
-        return cfg if survey is None else cfg.resolved(survey)
+        cfg = cfg if survey is None else cfg.resolved(survey)
+        cfg.check_size()
+        return cfg
+
+    def check_size(self) -> None:
+        """Raise :class:`InputError` (key ``seabed.spacing``) when the grid would exceed :data:`MAX_CELLS`."""
+        if self.type == "file" or self.x_range is None or self.y_range is None:
+            return
+        n = ((self.x_range[1] - self.x_range[0]) / self.spacing[0] + 2) * (
+            (self.y_range[1] - self.y_range[0]) / self.spacing[1] + 2)
+        if n > MAX_CELLS:
+            raise InputError(f"the seabed grid would have {n:.3g} cells, more than the limit {MAX_CELLS:.0e}; "
+                             "use a larger spacing", self.source, "seabed.spacing")
 
     def resolved(self, survey) -> "SeabedConfig":
         """A copy with missing ``x_range``/``y_range`` taken from the survey rectangle + margin."""
@@ -863,7 +877,7 @@ class SeabedConfig:
         )
 
 
-def make_seabed(config: SeabedConfig | None, survey=None, rng=None) -> Seabed:
+def make_seabed(config: SeabedConfig | None, survey=None, rng=None, path=None) -> Seabed:
     """The scenario's seabed: ``config.build(seed=rng, survey=survey)``.
 
     Parameters
@@ -875,6 +889,29 @@ def make_seabed(config: SeabedConfig | None, survey=None, rng=None) -> Seabed:
     rng : numpy.random.Generator or int, optional
         The scenario's seabed stream, used when the table sets no ``seed``: the same scenario
         seed gives the same seabed.
+    path : array_like, shape (n, 2), optional
+        North/east points of the planned path (start, transits, lead-ins, turns). A generated
+        seabed whose table sets no ``x_range``/``y_range`` covers them too, with the same margin,
+        seabed whose table sets no ``x_range``/``y_range`` covers them too, :data:`PATH_MARGIN`
+        beyond, so the truth (the altitude over the true seabed) is known wherever the vehicle is
+        planned to go; the rectangle alone misses an underactuated survey's lead-ins and U-turns.
+        A path within the rectangle's own margin leaves the extent (and so the seabed) unchanged.
     """
     cfg = SeabedConfig() if config is None else config
+    derived = None if survey is None else tuple(tuple(r) for r in survey_extent(survey, cfg.margin))
+    # the loader fills a missing extent from the survey: an extent equal to that was not set by hand
+    unset = cfg.x_range is None and cfg.y_range is None or (
+        derived is not None and (tuple(cfg.x_range or ()), tuple(cfg.y_range or ())) == derived)
+    if path is not None and survey is not None and cfg.type != "file" and unset:
+        (x0, x1), (y0, y1) = derived
+        p = np.asarray(path, dtype=float).reshape(-1, 2)
+        m = PATH_MARGIN
+        cfg = dataclasses.replace(cfg, x_range=(min(x0, p[:, 0].min() - m), max(x1, p[:, 0].max() + m)),
+                                  y_range=(min(y0, p[:, 1].min() - m), max(y1, p[:, 1].max() + m)))
     return cfg.build(seed=rng, survey=survey)
+
+
+#: m, how far a generated seabed reaches beyond the planned path: the path is a reference, and the
+#: vehicle strays from it — by up to 0.4 m on the lines and ≈ 2 m in the underactuated U-turns
+#: (README, lateral failure) — so 10 m is a margin of five times the largest excursion measured
+PATH_MARGIN = 10.0

@@ -11,6 +11,9 @@ commands are sent every ``thrust_dt`` and held, measurements arrive every ``sens
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,10 +24,11 @@ import numpy as np
 from .codegen import NativeFunction, compile_functions
 from .errors import InputError
 from .integrators import rk4_step
-from .io import dump_toml, write_csv, write_json, write_text
+from .io import check_output_dir, check_output_file, dump_toml, write_csv, write_json, write_text
 from .model import VesselModel
 from .params import ETA_NAMES, NU_NAMES, STATE_NAMES, TAU_NAMES
 from .scenario import Scenario, load_scenario, scenario_to_dict
+from .supervisor import MODES, Supervisor, SupervisorConfig, needed_dofs_actuated
 from .thrusters import ThrusterDynamics, force_bounds, force_to_rpm, rpm_to_force, thrust_configuration
 
 __all__ = ["Plant", "Sensors", "ThrusterChain", "RunResult", "run", "write_run", "run_file", "run_sampled",
@@ -266,7 +270,44 @@ def _mrac(s: Scenario, ctrl_model: VesselModel, native: bool):
     return MRAC(ctrl_model, s.mrac, s.controller_dt, theta_hat0=th0, native=native)
 
 
-def run(scenario: Scenario, progress: bool = False, native: bool = True, engine: str = "auto") -> RunResult:
+def preflight(s: Scenario) -> list[str]:
+    """Check a scenario against its world before anything is computed.
+
+    Raises :class:`InputError` (key ``initial.eta``) for a survey that starts at or below the true
+    seabed, or off the seabed map; returns one-line warnings for a run whose truth will be partly
+    unknown (a gridded seabed that does not cover the planned path).
+    """
+    if not s.is_survey:
+        return []
+    lines = s.survey.lines(s.params.camera)
+    guidance, ilos = _guidance(s, None, lines)  # a survey flies guidance, never an excitation manoeuvre
+    seabed = _survey_seabed(s, guidance, ilos, _rngs(s.seed)[4])
+    x0, y0, z0 = (float(v) for v in s.eta0[:3])
+    depth0 = float(seabed.depth(x0, y0))
+    if not np.isfinite(depth0):
+        raise InputError(f"the start ({x0:g}, {y0:g}) m is off the seabed map {_extent_text(seabed)}", s.source,
+                         "initial.eta")
+    if z0 >= depth0:
+        raise InputError(f"the start depth {z0:g} m is at or below the seabed there ({depth0:.2f} m)", s.source,
+                         "initial.eta")
+    notes = []
+    pts = np.vstack([g.path_points() for g in (guidance, ilos) if g is not None])
+    off = ~np.asarray(seabed.contains(pts[:, 0], pts[:, 1]), bool)
+    if np.any(off):
+        i = int(np.flatnonzero(off)[0])
+        notes.append(f"{s.source}: seabed: the planned path leaves the seabed map {_extent_text(seabed)} (first at "
+                     f"({pts[i, 0]:.1f}, {pts[i, 1]:.1f}) m): the true altitude is unknown there and the run "
+                     "cannot be complete")
+    return notes
+
+
+def _extent_text(seabed) -> str:
+    x0, x1, y0, y1 = seabed.extent
+    return f"[{x0:g}, {x1:g}] × [{y0:g}, {y1:g}] m"
+
+
+def run(scenario: Scenario, progress: bool = False, native: bool = True, engine: str = "auto",
+        warn=None) -> RunResult:
     """Fly a scenario; return the time series and metrics.
 
     Parameters
@@ -279,9 +320,20 @@ def run(scenario: Scenario, progress: bool = False, native: bool = True, engine:
     engine : {"auto", "python", "compiled"}
         ``"compiled"`` fuses guidance, MRAC and plant into one compiled CasADi loop
         (:mod:`rovctl.fastloop`; thesis-simulation scenarios only); ``"auto"`` uses it where it applies.
+    warn : callable, optional
+        Called with each one-line warning of :func:`preflight` before the run starts.
+
+    Raises
+    ------
+    InputError
+        From :func:`preflight`: a start below the seabed or off its map.
     """
     if engine not in ("auto", "python", "compiled"):
         raise InputError(f"unknown engine {engine!r} (auto, python, compiled)", key="engine")
+    notes = preflight(scenario)
+    if warn is not None:
+        for note in notes:
+            warn(note)
     if engine != "python" and native:
         from .fastloop import eligible
 
@@ -341,11 +393,13 @@ def _run_compiled(s: Scenario, progress: bool) -> RunResult:
         j += width
     log[:, ci["current_n"]:ci["tau_ext_Z"] + 1] = 0.0
     log[:, ci["solver_failed"]] = 0.0
+    log[:, ci["mode"]] = MODES["mission"]  # nothing to supervise: true state, no sonar, no solver
     reached = int(rows[-1, -1])
     wall = time.perf_counter() - wall0
     metrics = compute_metrics(log, cols, len(s.guidance.waypoints), reached, wall)
     metrics.update({"solver_failures": 0, "sensor_dropouts": 0, "engine": "compiled",
                     "diverged": bool(not np.all(np.isfinite(rows)))})
+    _supervision_metrics(metrics, log, cols, Supervisor(s.supervisor or SupervisorConfig(), s.settle_time), s, dt)
     guidance = make_guidance(s.guidance, s.eta0)
     return RunResult(scenario=s, columns=cols, data=log, metrics=metrics, theta_hat=rows[-1, 36:36 + nth],
                      theta_names=tuple(ctrl_model.theta_names),
@@ -361,8 +415,11 @@ def _columns(s: Scenario, theta_names, observer: bool):
             + ["tau_cmd_" + n[4:] for n in TAU_NAMES]
             + ["current_n", "current_e", "tau_ext_X", "tau_ext_Y", "tau_ext_Z"]
             + ["solve_time_s", "solver_failed"])
+    cols += ["mode"]
     if s.is_survey:
         cols += ["seabed_depth", "altitude", "altitude_est", "altitude_ref", "cross_track", "on_line"]
+        if s.state_source != "true":
+            cols += ["cross_track_est"]
     if observer:
         cols += [f"{n}_hat" for n in STATE_NAMES] + ["observer_rejected"]
     return cols, thr
@@ -408,17 +465,24 @@ class BottomFollowing:
         self.follower = BottomFollower(s.survey.altitude, s.bottom_following["look_ahead_time"],
                                        s.bottom_following["filter_time_constant"])
         self.every = sonar_every
+        self.outage = s.faults.sonar_out
         self.estimate = None  # the last valid plane estimate
         self._last = None
         self.altitude_est = np.nan
+        self.valid = False  # whether the latest ping gave a valid seabed estimate
+        self.seabed_depth_est = np.nan  # its seabed depth under the vehicle, m
 
     def step(self, k: int, dt: float, seabed, x_true, x_ctrl) -> float:
         if k % self.every == 0:
             ranges = self.sonar.measure(x_true[:6], seabed)
+            if self.outage(k * dt):  # every beam silent (the noise streams advance as usual)
+                ranges = np.full_like(ranges, np.nan)
             self._last = self.sonar.estimate(x_ctrl[:6], ranges, prior=self.estimate)
+            self.valid = bool(self._last.valid)
             if self._last.valid:
                 self.estimate = self._last
                 self.altitude_est = self._last.altitude
+                self.seabed_depth_est = self._last.seabed_depth
         z_ref, _ = self.follower.step(dt, x_ctrl[:6], x_ctrl[6:], self._last)
         return z_ref
 
@@ -471,15 +535,30 @@ class Actuation:
 
 
 class Recorder:
-    """The run's labelled time series: one row per controller sample (see :func:`_columns`)."""
+    """The run's labelled time series: one row per controller sample (see :func:`_columns`).
+
+    The table grows as the run goes (doubling from :attr:`CHUNK` rows, at most ``n_max``), so its
+    memory follows the simulated time, never the scenario's ``duration`` bound: a survey that ends
+    after 2000 s needs the same memory with ``duration = 1e6``.
+    """
+
+    CHUNK = 4096
 
     def __init__(self, columns, n_max: int):
         self.columns = columns
-        self.data = np.full((n_max, len(columns)), np.nan)
+        self.n_max = int(n_max)
+        self.data = np.full((min(self.n_max, self.CHUNK), len(columns)), np.nan)
         self._i = {c: i for i, c in enumerate(columns)}
+
+    def _grow(self, k: int) -> None:
+        n = min(self.n_max, max(2 * self.data.shape[0], k + 1))
+        more = np.full((n - self.data.shape[0], self.data.shape[1]), np.nan)
+        self.data = np.vstack([self.data, more])
 
     def put(self, k: int, first: str, values) -> None:
         """Write ``values`` into row k from column ``first`` on."""
+        if k >= self.data.shape[0]:
+            self._grow(k)
         j = self._i[first]
         v = np.atleast_1d(values)
         self.data[k, j:j + v.size] = v
@@ -507,20 +586,18 @@ def _run_python(s: Scenario, progress: bool, native: bool) -> RunResult:
 
     seabed = bottom = coverage = lines = None
     if s.is_survey:
-        from .seabed import make_seabed
-
-        if s.params.camera is None:
-            raise InputError("a survey needs a [camera] in the vessel file", s.model_path, "camera")
-        seabed = make_seabed(s.seabed, s.survey, rng_seabed)
         lines = s.survey.lines(s.params.camera)  # planned at the camera's height, with run-in
         bottom = BottomFollowing(s, rng_sonar, max(1, int(round((s.sensors.sonar_dt or dt) / dt))))
         coverage = s.survey.coverage_raster()
     guidance, ilos = _guidance(s, ctrl_model, lines)
+    if s.is_survey:
+        seabed = _survey_seabed(s, guidance, ilos, rng_seabed)
 
     failed0 = tuple(n for n, tf in s.faults.failures if tf <= 0.0)
     allocator = make_allocator(s.params, s.allocation, dt=s.thrust_dt)
     controller = _controller(s, ctrl_model, native, failed0, generalised)
     act = Actuation(s, allocator, chain, controller.outputs)
+    supervisor = Supervisor(s.supervisor or SupervisorConfig(), s.settle_time)
     for n in failed0:
         act.fail(n)
     if "lateral" in failed0 and ilos is not None:
@@ -528,6 +605,8 @@ def _run_python(s: Scenario, progress: bool, native: bool) -> RunResult:
     if (s.guidance is not None and s.guidance.type == "ilos" or "lateral" in failed0) and hasattr(
             controller, "set_underactuated"):
         controller.set_underactuated(True)
+    if failed0:
+        _check_actuation(supervisor, 0.0, act, guidance, failed0)
     pending_faults = sorted((tf, n) for n, tf in s.faults.failures if tf > 0.0)
     thrust_every = int(round(s.thrust_dt / dt))
     if s.controller_type == "nmpc":  # the NMPC's own sample time sets how often it is solved
@@ -555,6 +634,8 @@ def _run_python(s: Scenario, progress: bool, native: bool) -> RunResult:
     tau_ext = np.zeros(6)
     tau_applied = np.zeros(6)
     done_since, solver_failures, cov_pose = None, 0, None
+    solver_failed = False
+    floor_fault = False
 
     def coupled(h, x):  # the MoorDyn tether, stepped with every plant substep
         nonlocal tau_ext
@@ -580,11 +661,34 @@ def _run_python(s: Scenario, progress: bool, native: bool) -> RunResult:
                     guidance, ilos = (ilos, None) if ilos is not None else (guidance, None)
                     if hasattr(controller, "set_underactuated"):
                         controller.set_underactuated(True)
+                _check_actuation(supervisor, t, act, guidance, (name,))
             x_ctrl = nav.step(t, dt, x_true, tau_applied)
             z_ref = bottom.step(k, dt, seabed, x_true, x_ctrl) if bottom is not None else None
-            ref = guidance.step(t, dt, x_ctrl[:6], x_ctrl[6:], z_ref=z_ref)
-            if ilos is not None:  # the shadow integral LOS, ready for a lateral failure
-                ilos.step(t, dt, x_ctrl[:6], x_ctrl[6:], z_ref=z_ref)
+
+            # what the vehicle itself can see of its faults (never the truth)
+            status = {"solver": solver_failed}
+            if bottom is not None:
+                status["altitude_lost"] = not bottom.valid
+                if bottom.valid:
+                    supervisor.seabed_seen(bottom.seabed_depth_est)
+                    floor = supervisor.cfg.min_altitude + (supervisor.cfg.floor_hysteresis if floor_fault else 0.0)
+                    floor_fault = bool(bottom.altitude_est < floor)
+                status["altitude_floor"] = floor_fault
+            if nav.observer is not None:
+                status["observer"] = bool(nav.observer.info.get("rejected", 0))
+            ref = None
+            if supervisor.mode == MODES["mission"]:
+                ref = guidance.step(t, dt, x_ctrl[:6], x_ctrl[6:], z_ref=z_ref)
+                if ilos is not None:  # the shadow integral LOS, ready for a lateral failure
+                    ilos.step(t, dt, x_ctrl[:6], x_ctrl[6:], z_ref=z_ref)
+            ref = supervisor.step(t, dt, ref, x_ctrl, status)
+            if ref is None:  # the supervisor resumes the mission at this sample
+                for g in (guidance, ilos):
+                    if g is not None:
+                        g.resume(x_ctrl[:6])
+                ref = guidance.step(t, dt, x_ctrl[:6], x_ctrl[6:], z_ref=z_ref)
+                if ilos is not None:
+                    ilos.step(t, dt, x_ctrl[:6], x_ctrl[6:], z_ref=z_ref)
             theta_used = getattr(controller, "theta_hat", None)  # the θ̂ that gives this row's τ
             tc0 = time.perf_counter()
             # MRAC steps every sample (its adaptation runs at the controller rate); a thrust
@@ -597,17 +701,23 @@ def _run_python(s: Scenario, progress: bool, native: bool) -> RunResult:
             t_compute = time.perf_counter() - tc0
             tau_applied = act.step(dt)
             info = getattr(controller, "info", {})
+            if solve_now and controller.outputs != "tau":
+                solver_failed = bool(info.get("failed", False))
             solver_failures += int(bool(solve_now and info.get("failed")))
 
             _record(rec, k, t, x_true, ref, act, theta_used, v_c, tau_ext,
                     (info.get("solve_time_s", t_compute), float(bool(info.get("failed", False)))) if solve_now else None)
+            rec.put(k, "mode", supervisor.mode)
             if seabed is not None:
-                cov_pose = _record_survey(rec, k, s, seabed, coverage, bottom, x_true, ref, cov_pose)
+                cross_true = guidance.cross_track(x_true[:6]) if ref.on_line else np.nan
+                cov_pose = _record_survey(rec, k, s, seabed, coverage, bottom, x_true, ref, cross_true, cov_pose)
             if nav.observer is not None:
                 rec.put(k, "x_hat", x_ctrl)
                 rec.put(k, "observer_rejected", nav.observer.info.get("rejected", 0))
 
-            if ref.done:
+            if supervisor.finished:
+                break
+            if ref.done and supervisor.mode == MODES["mission"]:
                 done_since = t if done_since is None else done_since
                 if s.stop_when_done and t - done_since >= s.settle_time:
                     break
@@ -634,6 +744,7 @@ def _run_python(s: Scenario, progress: bool, native: bool) -> RunResult:
         err = data[:, i:i + 12] - data[:, j:j + 12]
         err[:, 5] = _wrap(err[:, 5])
         metrics["observer_rms_error"] = {n: float(np.sqrt(np.nanmean(err[:, q] ** 2))) for q, n in enumerate(STATE_NAMES)}
+    _supervision_metrics(metrics, data, cols, supervisor, s, dt)
     return RunResult(
         scenario=s,
         columns=cols,
@@ -642,8 +753,61 @@ def _run_python(s: Scenario, progress: bool, native: bool) -> RunResult:
         theta_hat=getattr(controller, "theta_hat", None),
         theta_names=tuple(theta_names),
         extra={"coverage": coverage, "seabed": seabed, "lines": lines, "theta_true": theta_true,
-               "guidance": guidance},
+               "guidance": guidance, "events": list(supervisor.events)},
     )
+
+
+def _check_actuation(supervisor: Supervisor, t: float, act: "Actuation", guidance, names) -> None:
+    """Tell the supervisor when the thrusters left cannot give a DOF the mission needs."""
+    if act.generalised:
+        return
+    from .guidance import IntegralLOSGuidance
+
+    ok, lost = needed_dofs_actuated(act.chain.T, act.chain.failed, not isinstance(guidance, IntegralLOSGuidance))
+    if not ok:
+        supervisor.fail_actuation(t, f"thruster failure ({', '.join(names)}) leaves {', '.join(lost)} without "
+                                     "authority")
+
+
+def _survey_seabed(s: Scenario, guidance, ilos, rng_seabed):
+    """The survey's seabed, its generated extent covering every planned path (see :func:`preflight`)."""
+    from .seabed import make_seabed
+
+    pts = [np.asarray(s.eta0[:2], float)[None, :]]
+    for g in (guidance, ilos):
+        if g is not None and hasattr(g, "path_points"):
+            pts.append(g.path_points())
+    return make_seabed(s.seabed, s.survey, rng_seabed, path=np.vstack(pts))
+
+
+def _supervision_metrics(metrics: dict, data, cols, supervisor: Supervisor, s: Scenario, dt: float) -> None:
+    """Events, the time in the safe state, and whether the mission did its job (and why not)."""
+    mode = data[:, cols.index("mode")]
+    metrics["safe_time_s"] = float(np.count_nonzero(mode == MODES["safe"]) * dt)
+    metrics["aborted"] = supervisor.abort_reason is not None
+    metrics["abort_reason"] = supervisor.abort_reason
+    metrics["events"] = list(supervisor.events)
+    reasons = []
+    if supervisor.abort_reason is not None:
+        reasons.append(f"aborted ({supervisor.abort_reason})")
+    if metrics.get("diverged"):
+        reasons.append("the plant diverged")
+    if metrics["waypoints_total"] and metrics["waypoints_reached"] < metrics["waypoints_total"]:
+        what = "lines" if s.is_survey else "waypoints"
+        reasons.append(f"{metrics['waypoints_reached']}/{metrics['waypoints_total']} {what} flown")
+    if s.is_survey:
+        target = (s.supervisor or SupervisorConfig()).coverage_target
+        cov = metrics.get("coverage_fraction")
+        if cov is None or not np.isfinite(cov) or cov < target:
+            reasons.append(f"coverage {cov:.2%} below the {target:.0%} target")
+        if metrics.get("off_map_fraction", 0.0) > 0:
+            reasons.append(f"off the seabed map for {metrics['off_map_fraction']:.1%} of the run (true altitude "
+                           "unknown there)")
+        low = metrics.get("min_altitude_all_m")
+        if low is not None and np.isfinite(low) and low < 0.0:
+            reasons.append(f"hit the seabed (true altitude {low:.2f} m)")
+    metrics["mission_complete"] = bool(metrics["mission_complete"] and not reasons)
+    metrics["incomplete_reason"] = "; ".join(reasons) if reasons else None
 
 
 def _guidance(s: Scenario, ctrl_model: VesselModel, lines):
@@ -695,14 +859,23 @@ def _record(rec: Recorder, k, t, x_true, ref, act: Actuation, theta_used, v_c, t
         rec.put(k, "solve_time_s", solve)
 
 
-def _record_survey(rec: Recorder, k, s: Scenario, seabed, coverage, bottom: BottomFollowing, x_true, ref, cov_pose):
-    """The survey columns of row k, and the camera coverage; returns the pose of the last footprint."""
+def _record_survey(rec: Recorder, k, s: Scenario, seabed, coverage, bottom: BottomFollowing, x_true, ref,
+                   cross_true: float, cov_pose):
+    """The survey columns of row k, and the camera coverage; returns the pose of the last footprint.
+
+    ``altitude`` and ``cross_track`` are the truth (true pose, true seabed); ``altitude_est`` is the
+    sonar estimate and ``cross_track_est`` the guidance's own figure, from the pose it was given.
+    """
     depth_true = float(seabed.depth(x_true[0], x_true[1]))
     alt_true = depth_true - x_true[2]
     rec.put(k, "seabed_depth", [depth_true, alt_true, bottom.altitude_est])
     rec.put(k, "on_line", float(ref.on_line))
     if ref.on_line:
-        rec.put(k, "altitude_ref", [s.survey.altitude, ref.cross_track])
+        rec.put(k, "altitude_ref", [s.survey.altitude, cross_true])
+        if s.state_source != "true":
+            rec.put(k, "cross_track_est", ref.cross_track)
+    if not np.isfinite(alt_true):  # off the seabed map: nothing to image, and nothing known
+        return cov_pose
     # The camera footprint (≈ 1.4 m × 1.8 m at 2 m) is re-drawn once the pose has moved by more than
     # 5 cm or 0.01 rad: consecutive footprints then overlap by > 95 %, so the raster is the same as
     # drawing every sample, at a fraction of the cost.
@@ -751,29 +924,67 @@ def compute_metrics(data, cols, waypoints_total: int, waypoints_reached: int, wa
         m["solve_time_p95_ms"] = float(np.percentile(fin, 95) * 1e3)
         m["solve_time_max_ms"] = float(np.max(fin) * 1e3)
     if "altitude" in ci:
+        # every figure from the truth: true pose against the true seabed; where the vehicle is off the
+        # seabed map the true altitude is unknown, which off_map_fraction reports (and the run's
+        # verdict counts), rather than a NaN or a null in the figures
         on = data[:, ci["on_line"]] > 0.5
         alt, alt_ref, xt = data[:, ci["altitude"]], data[:, ci["altitude_ref"]], data[:, ci["cross_track"]]
+        known = np.isfinite(alt)
+        m["off_map_fraction"] = float(np.mean(~known)) if len(alt) else 0.0
+        on_known = on & known
+        if np.any(on_known):
+            m["altitude_rms_error_m"] = float(np.sqrt(np.mean((alt[on_known] - alt_ref[on_known]) ** 2)))
+            m["min_altitude_m"] = float(np.min(alt[on_known]))
+        else:
+            m["altitude_rms_error_m"] = m["min_altitude_m"] = None
         if np.any(on):
-            m["altitude_rms_error_m"] = float(np.sqrt(np.mean((alt[on] - alt_ref[on]) ** 2)))
-            m["min_altitude_m"] = float(np.min(alt[on]))
             m["cross_track_rms_m"] = float(np.sqrt(np.mean(xt[on] ** 2)))
             m["cross_track_max_m"] = float(np.max(np.abs(xt[on])))
         else:
-            m["altitude_rms_error_m"] = m["min_altitude_m"] = m["cross_track_rms_m"] = float("nan")
-        m["min_altitude_all_m"] = float(np.min(alt))
+            m["cross_track_rms_m"] = m["cross_track_max_m"] = None
+        if "cross_track_est" in ci and np.any(on):
+            xe = data[on, ci["cross_track_est"]]
+            m["cross_track_rms_est_m"] = float(np.sqrt(np.mean(xe ** 2)))
+        m["min_altitude_all_m"] = float(np.min(alt[known])) if np.any(known) else None
         m["on_line_fraction"] = float(np.mean(on))
-        m["coverage_fraction"] = float(coverage.fraction()) if coverage is not None else float("nan")
+        m["coverage_fraction"] = float(coverage.fraction()) if coverage is not None else None
     return m
 
 
 def write_run(result: RunResult, out_dir, plots: bool = True, save_theta=None) -> Path:
-    """Write a run folder: ``scenario.toml``, ``timeseries.csv``, ``metrics.json``, ``plots/``."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    """Write a run folder: ``scenario.toml``, ``timeseries.csv``, ``metrics.json``, ``events.csv``,
+    ``plots/`` (and ``save_theta``).
+
+    Everything is written to a staging folder beside ``out_dir`` first and moved into place only when
+    all of it is written, each file by an atomic rename: a failure at any point (a plot, a full disk)
+    leaves ``out_dir`` as it was, and an earlier run's files are replaced, never half-written.
+    """
+    final = Path(out_dir)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    out = Path(tempfile.mkdtemp(prefix=f".{final.name}.staging-", dir=final.parent))
+    theta_stage = None if save_theta is None else out / ".save_theta.toml"
+    try:
+        _write_run_files(result, out, plots, theta_stage)
+        final.mkdir(exist_ok=True)
+        for src in sorted(out.rglob("*")):
+            if src.is_file() and src != theta_stage:
+                dst = final / src.relative_to(out)
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(src, dst)
+        if theta_stage is not None and theta_stage.is_file():
+            Path(save_theta).parent.mkdir(parents=True, exist_ok=True)
+            shutil.move(str(theta_stage), str(save_theta))
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    return final
+
+
+def _write_run_files(result: RunResult, out: Path, plots: bool, save_theta) -> None:
     write_text(out / "scenario.toml", f"# scenario {result.scenario.source}, resolved: every default filled in\n"
                + dump_toml(scenario_to_dict(result.scenario)))
     write_csv(out / "timeseries.csv", result.columns, result.data)
     write_json(out / "metrics.json", result.metrics)
+    write_events(out / "events.csv", result.metrics.get("events", []))
     theta_true = result.extra.get("theta_true")
     if theta_true is not None:  # the emulated truth, to check identification against
         from .mrac import save_theta_file
@@ -789,13 +1000,29 @@ def write_run(result: RunResult, out_dir, plots: bool = True, save_theta=None) -
         from .report import plot_run
 
         plot_run(out, result)
-    return out
 
 
-def run_file(path, out_dir=None, overrides=None, progress=False, plots=True, save_theta=None) -> RunResult:
+def write_events(path, events) -> None:
+    """The supervisor's events as CSV: ``t`` (s), ``event``, ``condition``, ``mode``, ``reason``."""
+    import csv
+    import io as _io
+
+    buf = _io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["t", "event", "condition", "mode", "reason"])
+    for e in events:
+        w.writerow([repr(float(e["t"])), e["event"], e["condition"], int(e["mode"]), e["reason"]])
+    write_text(path, buf.getvalue())
+
+
+def run_file(path, out_dir=None, overrides=None, progress=False, plots=True, save_theta=None, warn=None) -> RunResult:
     """Load a scenario file, fly it, and (if ``out_dir``) write the run folder."""
+    if out_dir is not None:
+        check_output_dir(out_dir, "out_dir")
+    if save_theta is not None:
+        check_output_file(save_theta, "save_theta")
     sc = load_scenario(path, overrides=overrides)
-    res = run(sc, progress=progress)
+    res = run(sc, progress=progress, warn=warn)
     if out_dir is not None:
         write_run(res, out_dir, plots=plots, save_theta=save_theta)
     return res

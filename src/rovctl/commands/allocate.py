@@ -10,7 +10,7 @@ import numpy as np
 from .. import load_vessel
 from ..allocation import METHODS, make_allocator
 from ..errors import InputError
-from ..io import read_csv_table, to_jsonable, write_csv
+from ..io import check_input_file, check_output_file, read_csv_table, to_jsonable, write_csv
 from ..params import TAU_NAMES
 from .thrusters import parse_vector
 
@@ -63,6 +63,10 @@ def _read_taus(path: Path) -> np.ndarray:
 
 
 def run(args) -> int:
+    if args.out is not None:
+        check_output_file(args.out, "--out")  # before any work
+    if args.tau_csv is not None:
+        check_input_file(args.tau_csv, "--tau-csv")
     params = load_vessel(args.model)
     if args.method not in METHODS:
         raise InputError(f"unknown method {args.method!r} (use {', '.join(METHODS)})", key="--method")
@@ -85,8 +89,9 @@ def run(args) -> int:
     if args.out is not None:
         cols = (list(TAU_NAMES) + [f"u_{n}" for n in names] + [f"rpm_{n}" for n in names]
                 + [f"{c}_achieved" for c in TAU_NAMES] + [f"{c}_unallocated" for c in TAU_NAMES]
-                + [f"saturated_{n}" for n in names])
-        rows = [np.concatenate([r.tau_demand, r.u, r.rpm, r.tau_achieved, r.tau_unallocated, r.saturated.astype(float)])
+                + [f"saturated_{n}" for n in names] + ["beyond_reach"])
+        rows = [np.concatenate([r.tau_demand, r.u, r.rpm, r.tau_achieved, r.tau_unallocated, r.saturated.astype(float),
+                                [float(r.beyond_reach)]])
                 for r in results]
         write_csv(args.out, cols, np.array(rows))
         print(f"{args.out}: {len(rows)} allocations ({alloc.method})")
@@ -98,6 +103,7 @@ def run(args) -> int:
             vals = [getattr(r, k).tolist() for r in results]
             doc[k] = vals[0] if single else vals
         doc["fallback"] = results[0].fallback if single else [r.fallback for r in results]
+        doc["beyond_reach"] = results[0].beyond_reach if single else [r.beyond_reach for r in results]
         print(json.dumps(to_jsonable(doc), indent=2))
         return 0
     for r in results:
@@ -107,5 +113,6 @@ def run(args) -> int:
             print(f"  {n:<12} u = {r.u[i]:9.3f} N   {r.rpm[i]:8.1f} rpm{flag}")
         print(f"τ achieved   = {np.array2string(r.tau_achieved, precision=3, suppress_small=True)}")
         print(f"unallocated  = {np.array2string(r.tau_unallocated, precision=3, suppress_small=True)}"
-              + ("   (QP failed: pseudo-inverse fallback)" if r.fallback else ""))
+              + ("   (QP failed: pseudo-inverse fallback)" if r.fallback else "")
+              + ("   (far beyond the thrusters' reach: saturated along the demand)" if r.beyond_reach else ""))
     return 0

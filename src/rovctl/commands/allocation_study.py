@@ -27,12 +27,15 @@ import json
 from pathlib import Path
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 from .. import load_vessel
 from ..allocation import METHODS, make_allocator
 from ..controllability import attainable_slice, is_attainable
 from ..errors import InputError
-from ..io import write_csv, write_json, write_text
+from ..io import atomic_write, check_output_dir, to_jsonable, write_csv, write_json, write_text
+from ..plotting import figure_png_bytes
 from ..params import DOF_NAMES
 from ..thrusters import REDUCED_DOFS, force_bounds, thrust_configuration
 
@@ -85,12 +88,25 @@ def demands_for(T, lo, hi, draws) -> np.ndarray:
     return taus
 
 
+#: bounds of the sizes a user sets: memory and time grow with them (each demand is allocated by
+#: every method in every configuration, ≈ 1 ms per demand; each grid point likewise)
+MAX_SAMPLES = 100_000
+MAX_GRID = 201
+
+
+def check_settings(samples: int, seed: int, grid: int) -> None:
+    """InputError naming the option unless 3 ≤ samples ≤ MAX_SAMPLES, seed ≥ 0, 3 ≤ grid ≤ MAX_GRID."""
+    if not 3 <= samples <= MAX_SAMPLES:
+        raise InputError(f"must be an integer in [3, {MAX_SAMPLES}], got {samples}", key="--samples")
+    if seed < 0:
+        raise InputError(f"must be a non-negative integer, got {seed}", key="--seed")
+    if not 3 <= grid <= MAX_GRID:
+        raise InputError(f"must be an integer in [3, {MAX_GRID}], got {grid}", key="--grid")
+
+
 def run_study(params, samples: int, seed: int, grid: int = 17) -> dict:
     """The study's numbers (see the module docstring); no files."""
-    if samples < 3:
-        raise InputError(f"must be at least 3, got {samples}", key="--samples")
-    if grid < 3:
-        raise InputError(f"must be at least 3, got {grid}", key="--grid")
+    check_settings(samples, seed, grid)
     rng = np.random.default_rng(seed)
     T = thrust_configuration(params)
     u_min, u_max = force_bounds(params)
@@ -188,15 +204,18 @@ def headline_markdown(table: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_slices(slices: list[dict], path: Path) -> None:
-    """attainable_slices.png from the slices data (reads results only)."""
-    import matplotlib
+def slices_png(slices: list[dict], title: str = "") -> bytes:
+    """attainable_slices.png, rendered in memory, from the slices data (reads results only).
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    ``title`` (e.g. the vessel's name) is the user's and is shown literally (no mathtext).
+    """
     from matplotlib.patches import Polygon
 
-    fig, axes = plt.subplots(len(METHODS), len(slices), figsize=(4.2 * len(slices), 3.8 * len(METHODS)))
+    from ..plotting import literal
+
+    fig = Figure(figsize=(4.2 * len(slices), 3.8 * len(METHODS)))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(METHODS), len(slices), squeeze=False)
     units = {"X": "N", "Y": "N", "Z": "N", "K": "N·m", "M": "N·m", "N": "N·m"}
     for j, sl in enumerate(slices):
         bnd = np.array(sl["boundary"])
@@ -215,30 +234,40 @@ def plot_slices(slices: list[dict], path: Path) -> None:
             ax.grid(True, lw=0.3)
             if i == 0 and j == 0:
                 ax.legend(fontsize=7, loc="upper right")
+    if title:
+        fig.suptitle(literal(title))
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    return figure_png_bytes(fig, dpi=110)
+
+
+def plot_slices(slices: list[dict], path: Path, title: str = "") -> None:
+    """attainable_slices.png from the slices data, written atomically."""
+    with atomic_write(path, "wb") as fh:
+        fh.write(slices_png(slices, title))
 
 
 def run(args) -> int:
+    check_output_dir(args.out, "--out")  # before any work
+    check_settings(args.samples, args.seed, args.grid)
     params = load_vessel(args.model)
     res = run_study(params, args.samples, args.seed, args.grid)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     cls, columns = res.pop("_cls"), res.pop("_columns")
     names = ["class"] + list(columns)
     data = np.column_stack([cls.astype(float)] + [columns[c] for c in columns])
-    write_csv(out / "demands.csv", names, data)
     slices = res.pop("slices")
-    write_json(out / "slices.json", slices)
     res["model"] = str(args.model)
     res["class_codes"] = {c: i for i, c in enumerate(CLASSES)}
-    write_json(out / "summary.json", res)
     md = headline_markdown(res["table"])
+    # the figure is rendered (from the data as written) before the first file is written
+    png = slices_png(json.loads(json.dumps(to_jsonable(slices))), f"allocation study: {params.name} ({args.model.name})")
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(out / "demands.csv", names, data)
+    write_json(out / "slices.json", slices)
+    write_json(out / "summary.json", res)
     write_text(out / "table.md", md)
-    plot_slices(json.loads((out / "slices.json").read_text()), out / "attainable_slices.png")
+    with atomic_write(out / "attainable_slices.png", "wb") as fh:
+        fh.write(png)
     print(md, end="")
     print(f"wrote {out / 'summary.json'}, demands.csv, table.md, slices.json, attainable_slices.png")
     return 0

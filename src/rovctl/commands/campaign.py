@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..campaign import load_campaign, run_campaign
+from ..errors import InputError
+from ..io import check_output_dir
 
 
 def _positive_int(text: str) -> int:
@@ -37,11 +39,11 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    campaign = load_campaign(args.campaign)
+    # the arguments and the output folder first, before the campaign file is even read
+    check_output_dir(args.out, key="--out")
     if args.runs == 0:
-        from ..errors import InputError  # noqa: PLC0415
-
         raise InputError("must be a positive integer, got 0", None, "--runs")
+    campaign = load_campaign(args.campaign)
     summary = run_campaign(
         campaign,
         args.out,

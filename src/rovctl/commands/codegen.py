@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import load_model
-from ..codegen import write_model_code
+from ..codegen import check_code_name, write_model_code
+from ..io import check_output_dir
 
 
 def register(sub) -> None:
@@ -24,6 +25,9 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    check_output_dir(args.out, "--out")  # before any work
+    if args.name is not None:
+        check_code_name(args.name, key="--name")
     model = load_model(args.model, args.form)
     out = write_model_code(model, args.out, name=args.name, compile_check=args.compile)
     for k, v in out.items():

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from ..errors import InputError
-from .run import parse_overrides
+from .run import parse_overrides, report_verdict, warn_line
 
 _CONTROLLERS = ("mrac", "nmpc")
 
@@ -36,12 +36,17 @@ def run(args) -> int:
     for n in names:
         if n not in _CONTROLLERS:
             raise InputError(f"unknown controller {n!r} (use {', '.join(_CONTROLLERS)})", key="--controllers")
+    from ..io import check_output_dir
+
+    check_output_dir(args.out, "--out")
     summary = compare(args.scenario, names, args.out, overrides=parse_overrides(args.set),
-                      progress=not args.quiet, plots=not args.no_plots)
+                      progress=not args.quiet, plots=not args.no_plots, warn=warn_line(args.command))
     if not args.quiet:
         keys = ("rms_position_error_m", "max_position_error_m", "rms_heading_error_rad", "waypoints_reached",
                 "saturation_fraction", "solve_time_median_ms", "solve_time_max_ms", "solver_failures",
                 "cross_track_rms_m", "altitude_rms_error_m", "coverage_fraction")
         print(json.dumps({c: {k: m.get(k) for k in keys if k in m} for c, m in summary.items()}, indent=2))
         print(f"results: {args.out}")
+    for c, m in summary.items():
+        report_verdict(args.command, c, m)
     return 0

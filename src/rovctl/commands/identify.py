@@ -5,9 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import load_model
-from ..errors import InputError
-from ..identify import identify, write_identification
-from ..io import read_csv_table, read_toml
+from ..identify import identify, vessel_document, write_identification
+from ..io import check_input_file, check_output_dir, read_csv_table
 
 
 def register(sub) -> None:
@@ -38,10 +37,11 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    if args.out.exists() and not args.out.is_dir():
-        raise InputError("exists and is not a folder", args.out)
+    check_output_dir(args.out, "--out")  # before any work
+    check_input_file(args.log)
     model = load_model(args.model, args.form)
-    document = read_toml(args.model)
+    # the vessel file with its `extends` chain resolved: the identified model.toml stands alone
+    document = vessel_document(args.model)
     columns, data = read_csv_table(args.log)
     result = identify(
         columns, data, model,
@@ -64,6 +64,9 @@ def run(args) -> int:
     print(f"estimated {len(result.names) - len(fixed)} of {len(result.names)} parameters; "
           f"not excited: {', '.join(fixed) or 'none'}")
     print("holdout NRMSE: " + ", ".join(f"{k} {v:.3g}" for k, v in result.holdout_nrmse.items()))
+    if result.settings.get("holdout_diverged_at_s") is not None:
+        print(f"the free simulation of the identified model diverged at t = "
+              f"{result.settings['holdout_diverged_at_s']:.6g} s of the hold-out (NRMSE null)")
     for k, v in paths.items():
         print(f"{k}: {v}")
     return 0

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from .. import load_model
 from ..errors import InputError
+from ..io import check_input_file, check_output_dir
 from ..replay import replay_log, write_replay
 
 
@@ -37,10 +38,10 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    check_output_dir(args.out, "--out")  # before any work: nothing is computed for a result that cannot be written
+    check_input_file(args.log)
     model = load_model(args.model, args.form)
     result = replay_log(args.log, model, x0=args.x0, max_step=_seconds(args.max_step), inputs=args.input)
-    if args.out.exists() and not args.out.is_dir():
-        raise InputError("exists and is not a folder", args.out)
     paths = write_replay(result, args.out)
     for k, v in paths.items():
         print(f"{k}: {v}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from ..errors import InputError
@@ -55,13 +56,33 @@ def parse_overrides(items, controller=None) -> dict:
     return over
 
 
-def run(args) -> int:
-    from ..simulate import run_file
+def warn_line(command: str):
+    """The CLI's one-line warnings on stderr (``rovctl run: warning: …``)."""
+    return lambda text: print(f"rovctl {command}: warning: {text}", file=sys.stderr)
 
+
+def report_verdict(command: str, name, metrics: dict) -> None:
+    """One warning line when a run did not do its job (aborted, lines missing, coverage short)."""
+    if not metrics.get("mission_complete", True) and metrics.get("incomplete_reason"):
+        warn_line(command)(f"{name}: mission not complete: {metrics['incomplete_reason']}")
+
+
+def run(args) -> int:
+    from ..io import check_output_dir, check_output_file
+    from ..simulate import run, write_run
+    from ..scenario import load_scenario
+
+    # every path and every input is checked before anything is computed
+    check_output_dir(args.out, "--out")
+    if args.save_theta is not None:
+        check_output_file(args.save_theta, "--save-theta")
     over = parse_overrides(args.set, args.controller)
-    res = run_file(args.scenario, args.out, overrides=over, progress=not args.quiet, plots=not args.no_plots,
-                   save_theta=args.save_theta)
+    scenario = load_scenario(args.scenario, overrides=over)
+    res = run(scenario, progress=not args.quiet, warn=warn_line(args.command))
+    write_run(res, args.out, plots=not args.no_plots, save_theta=args.save_theta)
     if not args.quiet:
-        print(json.dumps({k: v for k, v in res.metrics.items() if not isinstance(v, dict)}, indent=2, default=str))
+        print(json.dumps({k: v for k, v in res.metrics.items() if not isinstance(v, (dict, list))}, indent=2,
+                         default=str))
         print(f"results: {args.out}")
+    report_verdict(args.command, scenario.name, res.metrics)
     return 0

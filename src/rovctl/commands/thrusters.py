@@ -40,16 +40,29 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def parse_vector(text: str, n: int, what: str) -> np.ndarray:
-    """``"a,b,c"`` → array of n finite floats (InputError naming ``what`` otherwise)."""
+def parse_vector(text: str, n: int, what: str, limit: float | None = None, unit: str = "") -> np.ndarray:
+    """``"a,b,c"`` → array of n finite floats (InputError naming ``what`` otherwise).
+
+    ``limit``: largest allowed magnitude of an entry (``unit`` names its unit in the message).
+    """
     parts = [s.strip() for s in str(text).split(",")]
     try:
         v = np.array([float(s) for s in parts])
     except ValueError:
-        raise InputError(f"must be {n} comma-separated numbers, got {text!r}", key=what) from None
+        raise InputError(f"must be {n} comma-separated numbers, got {str(text)[:80]!r}", key=what) from None
     if v.shape != (n,) or not np.all(np.isfinite(v)):
-        raise InputError(f"must be {n} comma-separated finite numbers, got {text!r}", key=what)
+        raise InputError(f"must be {n} comma-separated finite numbers, got {str(text)[:80]!r}", key=what)
+    if limit is not None and np.max(np.abs(v)) > limit:
+        raise InputError(f"|value| must be at most {limit:g}{' ' + unit if unit else ''}, got {str(text)[:80]!r}",
+                         key=what)
     return v
+
+
+#: sane magnitudes: a tether pull of 10⁵ N (ten tonnes) is already far beyond any ROV umbilical's
+#: breaking load, and an attachment point 100 m from the body origin is not on the vehicle; larger
+#: values overflow the roll/pitch equilibrium solve (10³⁰⁸ N made it raise inside scipy)
+CABLE_FORCE_LIMIT = 1.0e5
+ATTACHMENT_LIMIT = 100.0
 
 
 def report(model, cable_force, attachment=None) -> dict:
@@ -86,9 +99,9 @@ def report(model, cable_force, attachment=None) -> dict:
 
 
 def run(args) -> int:
+    cable = parse_vector(args.cable_force, 3, "--cable-force", CABLE_FORCE_LIMIT, "N")
+    att = None if args.attachment is None else parse_vector(args.attachment, 3, "--attachment", ATTACHMENT_LIMIT, "m")
     model = load_model(args.model)
-    cable = parse_vector(args.cable_force, 3, "--cable-force")
-    att = None if args.attachment is None else parse_vector(args.attachment, 3, "--attachment")
     rep = report(model, cable, att)
     if args.json:
         print(json.dumps(to_jsonable(rep), indent=2))
