@@ -267,16 +267,16 @@ def test_config_from_dict(params):
     assert alloc.method == "pinv" and alloc.weights[0] == 2.0 and np.all(alloc.rate_limit == 500.0)
     with pytest.raises(InputError) as e:
         AllocationConfig.from_dict({"metod": "qp"}, "scenario.toml")
-    assert e.value.source == "scenario.toml" and e.value.key == "metod"
+    assert e.value.source == "scenario.toml" and e.value.key == "allocation.metod"
     with pytest.raises(InputError) as e:
         AllocationConfig.from_dict({"method": "lp"}, "s.toml")
-    assert e.value.key == "method"
+    assert e.value.key == "allocation.method"
     with pytest.raises(InputError) as e:
         AllocationConfig.from_dict({"weights": {"bow": 1.0}}, "s.toml").make(params)
-    assert e.value.key == "weights.bow"
+    assert e.value.key == "allocation.weights.bow"
     with pytest.raises(InputError) as e:
         AllocationConfig.from_dict({"dof_weights": [1, 2, 3]}, "s.toml")
-    assert e.value.key == "dof_weights"
+    assert e.value.key == "allocation.dof_weights"
 
 
 def test_cli_allocate_json_and_csv(tmp_path, capsys):

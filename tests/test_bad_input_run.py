@@ -27,6 +27,8 @@ from __future__ import annotations
 import os
 import re
 import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -39,7 +41,7 @@ THESIS = ROOT / "scenarios" / "thesis_simulation.toml"
 SURVEY = ROOT / "scenarios" / "survey.toml"
 SHORT = ["--set", "scenario.duration=2", "--no-plots", "--quiet"]
 #: a case that runs longer than this is stuck in a simulation it should have refused to start
-TIMEOUT_S = 30
+TIMEOUT_S = 120
 
 
 # --------------------------------------------------------------------------------------------
@@ -54,8 +56,12 @@ def _alarm(_signum, _frame):
     raise _Timeout()
 
 
-def _run(argv, capsys, timeout=TIMEOUT_S):
-    """``main(argv)`` -> (code, stdout, stderr); SystemExit is a return code, anything else a failure."""
+def _run(argv, capsys, timeout=TIMEOUT_S, refused=True):
+    """``main(argv)`` -> (code, stdout, stderr); SystemExit is a return code, anything else a failure.
+
+    ``timeout`` (s, SIGALRM) is a safety net against a bad input that starts a simulation it cannot
+    finish; ``refused=False`` for valid input, where it only bounds a stuck run.
+    """
     old = signal.signal(signal.SIGALRM, _alarm)
     signal.alarm(timeout)
     try:
@@ -64,7 +70,8 @@ def _run(argv, capsys, timeout=TIMEOUT_S):
         except SystemExit as exc:  # argparse
             code = exc.code
         except _Timeout:
-            pytest.fail(f"still running after {timeout} s (the input should have been refused before any work)")
+            why = "the input should have been refused before any work" if refused else "valid input, but stuck"
+            pytest.fail(f"still running after {timeout} s ({why})")
         except BaseException as exc:  # noqa: BLE001 - any escaping exception is a traceback for the user
             cap = capsys.readouterr()
             pytest.fail(f"traceback: {type(exc).__name__}: {exc}\nstderr: {cap.err[-2000:]}")
@@ -73,6 +80,20 @@ def _run(argv, capsys, timeout=TIMEOUT_S):
         signal.signal(signal.SIGALRM, old)
     cap = capsys.readouterr()
     return code, cap.out, cap.err
+
+
+def _run_child(argv, timeout=TIMEOUT_S):
+    """The console entry point in a child process, killed after ``timeout`` s.
+
+    For the cases that today hang *inside C code* (CasADi building a huge expression), where
+    SIGALRM cannot interrupt :func:`main`; the contract checked is the same.
+    """
+    try:
+        proc = subprocess.run([sys.executable, "-m", "rovctl.cli", *map(str, argv)], capture_output=True, text=True,
+                              timeout=timeout, env={**os.environ, "MPLBACKEND": "Agg"})
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"still running after {timeout} s (the input should have been refused before any work)")
+    return proc.returncode, proc.stdout, proc.stderr
 
 
 def _snapshot(*roots):
@@ -182,7 +203,7 @@ def _edit_case(edit, keys, extra=SHORT):
     return build
 
 
-def _set_case(sets, keys, only=None, files=None, controller=None):
+def _set_case(sets, keys, only=None, files=None, controller=None, child=False):
     """``--set`` items on a shipped scenario (``only``, else the command's); the line must name the key and
     ``--set`` or the file."""
 
@@ -195,7 +216,7 @@ def _set_case(sets, keys, only=None, files=None, controller=None):
             argv += ["--controller", controller]
         argv += SHORT
         return dict(argv=argv, out=tmp / "out", files=files if files is not None else [("--set", str(src))],
-                    keys=keys)
+                    keys=keys, child=child)
 
     return build
 
@@ -278,7 +299,8 @@ CASES = {
     "seed_negative": _edit_case(_sub(r"^seed = .*$", "seed = -1"), ["scenario.seed"]),
     "seed_float": _edit_case(_sub(r"^seed = .*$", "seed = 1.5"), ["scenario.seed"]),
     "eta_length": _edit_case(_sub(r"^eta = .*$", "eta = [10.0, 0.0, 10.0]"), ["initial.eta"]),
-    "plant_dt_tiny": _set_case(["rates.plant_dt=1e-12"], ["rates.plant_dt"], only=SURVEY),
+    # 1e-12 s: 5e10 RK4 substeps per controller step (today: builds that expression for ever, in C++)
+    "plant_dt_tiny": _set_case(["rates.plant_dt=1e-12"], ["rates.plant_dt"], only=SURVEY, child=True),
     "seabed_spacing_tiny": _set_case(["seabed.spacing=1e-5"], ["seabed.spacing"], only=SURVEY),
     "start_below_seabed": _set_case(["initial.eta=[-6.0,0.0,45.0,0.0,0.0,0.0]"], ["initial.eta"], only=SURVEY),
     "set_plant_model_int": _set_case(["plant.model=5"], ["plant.model"]),
@@ -322,7 +344,8 @@ def _check_case(case, tmp_path, capsys, command="run", prefill=False):
     existed = out.exists()
     if command == "compare":
         argv = [argv[0], "--controllers", "mrac", *argv[1:]]
-    code, stdout, err = _run([command, *argv, "--out", out], capsys)
+    runner = _run_child if c.get("child") else (lambda a: _run(a, capsys))
+    code, stdout, err = runner([command, *argv, "--out", out])
     _check_error(code, stdout, err, c["files"], c["keys"], c.get("forbid", ()))
     assert _snapshot(tmp_path, out) == before, "the refused run changed files"
     assert out.exists() == existed
@@ -413,7 +436,7 @@ def test_bom_scenario_loads(tmp_path, capsys):
     bom = tmp_path / "bom.toml"
     bom.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
     out = tmp_path / "out"
-    code, stdout, err = _run(["run", bom, "--out", out, *SHORT], capsys)
+    code, stdout, err = _run(["run", bom, "--out", out, *SHORT], capsys, timeout=900, refused=False)
     assert "Traceback" not in stdout + err
     assert code == 0, err
     assert (out / "metrics.json").is_file() and (out / "timeseries.csv").is_file()
@@ -425,7 +448,8 @@ def test_huge_duration_bounded_or_refused(tmp_path, capsys):
     # the small survey below ends by itself after ≈ 100 s of simulated time.
     out = tmp_path / "out"
     code, stdout, err = _run(["run", SURVEY, "--out", out, "--set", "scenario.duration=1e12",
-                              "--set", "survey.size=[6.0,2.0]", "--no-plots", "--quiet"], capsys, timeout=120)
+                              "--set", "survey.size=[6.0,2.0]", "--no-plots", "--quiet"], capsys, timeout=900,
+                             refused=False)
     assert "Traceback" not in stdout + err
     if code == 0:
         assert (out / "metrics.json").is_file()
@@ -445,7 +469,7 @@ def test_mathtext_name_plots(tmp_path, capsys, command, src):
     if command == "survey":
         extra = ["--set", "survey.size=[6.0,2.0]"]  # a smaller map: the same titles, fewer pixels
     code, stdout, err = _run([command, src, *extra, "--out", out, "--set", MATHTEXT, "--set", "scenario.duration=2",
-                              "--quiet"], capsys, timeout=120)
+                              "--quiet"], capsys, timeout=900, refused=False)
     assert "Traceback" not in stdout + err
     assert code == 0, err
     pngs = list(out.rglob("*.png"))

@@ -9,7 +9,6 @@ suite, one test per finding of the issue: each failed on the code before this ch
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -173,7 +172,7 @@ CASES = [
     # ---- identify ------------------------------------------------------------------------------
     ("identify-nan", _identify("nan.csv"), ["nan.csv", "row 13", "tau_Y"]),
     ("identify-huge", _identify("huge.csv"), ["huge.csv", "row"]),
-    ("identify-gap-1e9", _identify("gap.csv"), ["gap.csv", "row"]),
+    ("identify-gap-1e9", _identify("gap.csv"), ["gap.csv", "row 202", "gap"]),
     ("identify-missing-x", _identify("no_x.csv"), ["no_x.csv", "column 'x'"]),
     ("identify-binary", _identify("binary.csv"), ["binary.csv", "not a text CSV"]),
     ("identify-word", _identify("word.csv"), ["word.csv", "row 6"]),
@@ -321,10 +320,8 @@ def test_identify_accepts_a_vessel_file_that_extends(tmp_path, capsys):
     assert code == 0, captured.err
     back = load_vessel(tmp_path / "id" / "model.toml")
     # the reference is the vessel file itself, loaded through its extends chain
-    assert back.thruster_names == load_vessel(NO_LATERAL).thruster_names == ("port", "starboard", "vertical_fwd",
-                                                                               "vertical_aft") or \
-        back.thruster_names == load_vessel(NO_LATERAL).thruster_names
-    assert "lateral" not in back.thruster_names
+    assert back.thruster_names == load_vessel(NO_LATERAL).thruster_names
+    assert "lateral" not in back.thruster_names and len(back.thruster_names) == 4
 
 
 def test_identify_in_chunks_equals_one_block():
@@ -442,3 +439,12 @@ def test_mathtext_in_user_names_is_drawn_literally(tmp_path, capsys):
     capsys.readouterr()
     for png in (tmp_path / "r" / "replay.png", tmp_path / "s" / "attainable_slices.png"):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_codegen_compile_without_a_compiler_is_one_line_before_any_file(env, capsys, monkeypatch):
+    tmp, log, out = env
+    monkeypatch.setenv("CC", "no-such-compiler")
+    before = _snapshot(out)
+    code = main(["codegen", "--model", str(MINERVA), "--out", str(out), "--compile"])
+    _assert_one_line_error(code, capsys.readouterr().err, ["--compile", "no-such-compiler"])
+    assert _snapshot(out) == before

@@ -33,9 +33,16 @@ def stand_in(scenario_path: str, overrides: dict, seed: int) -> dict:
     return {"min_altitude_m": 2.0 + (seed % 1000) / 1000.0, "mission_complete": True}
 
 
+def no_plots(monkeypatch):
+    """The figures are not the subject (test_mathtext_in_names_is_drawn_literally draws them): skip
+    them, a few seconds per invocation on this machine."""
+    monkeypatch.setattr(campaign_mod, "plot_campaign", lambda out_dir: [])
+
+
 @pytest.fixture
 def no_flight(monkeypatch):
     """Runs call the stand-in (counted); validation still loads every run's real scenario."""
+    no_plots(monkeypatch)
     calls = []
 
     def counted(scenario_path, overrides, seed):
@@ -79,7 +86,8 @@ def project(tmp_path):
 
     campaigns/c.toml → scenarios/child.toml (extends survey.toml; vessel
     models/minerva_no_lateral.toml, which extends models/minerva.toml; θ̂ from scenarios/theta.toml);
-    the NMPC runs read mpc/default.toml.
+    the NMPC runs read mpc/default.toml; campaigns/grid.toml → scenarios/grid.toml, the survey over
+    the seabed grid scenarios/grid.csv.
     """
     for rel in ("models/minerva.toml", "models/minerva_no_lateral.toml", "mpc/default.toml", "scenarios/survey.toml"):
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
@@ -89,13 +97,21 @@ def project(tmp_path):
         'extends = "survey.toml"\n\n[scenario]\nname = "child"\nmodel = "../models/minerva_no_lateral.toml"\n'
         'settle_time = 5.0\n\n[controller.mrac]\ntheta_hat_init = "theta.toml"\n'
     )
+    # the survey over a gridded seabed (a file the runs read), for campaigns/grid.toml
+    survey = (ROOT / "scenarios" / "survey.toml").read_text()
+    synthetic = survey[survey.index("[seabed]"):survey.index("[bottom_following]")]
+    (tmp_path / "scenarios" / "grid.toml").write_text(
+        survey.replace(synthetic, '[seabed]\ntype = "file"\npath = "grid.csv"\nspacing = 2.0\norigin = [-60.0, -60.0]\n\n'))
+    rows = [",".join(["30.0"] * 91)] * 91
+    rows[0] = "29.5" + rows[0][4:]  # one distinct node, so an edit can name it
+    (tmp_path / "scenarios" / "grid.csv").write_text("\n".join(rows) + "\n")
     (tmp_path / "campaigns").mkdir()
-    camp = tmp_path / "campaigns" / "c.toml"
-    camp.write_text(
-        '[campaign]\nname = "trust"\nscenario = "../scenarios/child.toml"\nruns = 6\nseed = 7\n\n'
-        '[dimensions]\ncurrent_speed = { min = 0.0, max = 0.2 }\ncontroller = { each = ["mrac", "nmpc"] }\n'
-    )
-    return tmp_path, camp
+    for name, scenario in (("c", "child"), ("grid", "grid")):
+        (tmp_path / "campaigns" / f"{name}.toml").write_text(
+            f'[campaign]\nname = "trust"\nscenario = "../scenarios/{scenario}.toml"\nruns = 6\nseed = 7\n\n'
+            '[dimensions]\ncurrent_speed = { min = 0.0, max = 0.2 }\ncontroller = { each = ["mrac", "nmpc"] }\n'
+        )
+    return tmp_path, tmp_path / "campaigns" / "c.toml"
 
 
 def _edit(path: Path, old: str, new: str) -> None:
@@ -104,8 +120,9 @@ def _edit(path: Path, old: str, new: str) -> None:
     path.write_text(text.replace(old, new))
 
 
-# the file, and an edit that changes what a run would fly
+# the file, and an edit that changes what a run would fly (campaigns/c.toml unless said)
 CHANGES = [
+    ("scenarios/grid.csv", "29.5,", "20.5,"),  # seabed grid (campaigns/grid.toml)
     ("models/minerva.toml", "D_l = [300.0, 300.0, 300.0,", "D_l = [3000.0, 3000.0, 3000.0,"),  # base of the vessel chain
     ("models/minerva_no_lateral.toml", 'without_thrusters = ["lateral"]', "without_thrusters = []"),
     ("scenarios/survey.toml", "max_slope_deg = 15.0", "max_slope_deg = 5.0"),  # base of the scenario chain
@@ -118,17 +135,19 @@ CHANGES = [
 @pytest.mark.parametrize("rel, old, new", CHANGES, ids=[c[0] for c in CHANGES])
 def test_resume_refused_after_any_input_file_changed(project, no_flight, capsys, rel, old, new):
     root, camp = project
+    if rel.endswith(".csv"):
+        camp = camp.with_name("grid.toml")
     out = root / "out"
     assert cli(capsys, camp, "--out", out, "--workers", "0", "--runs", "2")[0] == 0
     assert len(no_flight) == 2
     before = snapshot(out)
-    recorded = json.loads((out / "campaign.json").read_text())["input_files"]
-    assert (Path(os.path.relpath(root / rel, camp.parent)).as_posix()) in recorded  # every file a run reads
     _edit(root / rel, old, new)
     code, err = cli(capsys, camp, "--out", out, "--workers", "0", "--runs", "3")
     assert_one_line_error(code, err, str((root / rel).resolve()), "changed", "new --out")
     assert len(no_flight) == 2  # nothing ran
     assert snapshot(out) == before  # results.csv, campaign.json, everything: byte for byte
+    recorded = json.loads((out / "campaign.json").read_text())["input_files"]
+    assert Path(os.path.relpath(root / rel, camp.parent)).as_posix() in recorded  # by name, beside its hash
     # the refusal is due to the edit: undone, the same command resumes
     _edit(root / rel, new, old)
     assert cli(capsys, camp, "--out", out, "--workers", "0", "--runs", "3")[0] == 0
@@ -150,9 +169,14 @@ def test_file_read_only_by_later_runs_is_recorded_then_guarded(project, no_fligh
     assert_one_line_error(code, err, str((root / "mpc/default.toml").resolve()))
 
 
-def test_changed_vessel_file_refused_end_to_end(tmp_path, capsys):
+def test_changed_vessel_file_refused_end_to_end(tmp_path, capsys, monkeypatch):
     """The issue's reproduction with the real closed loop: 2 runs, D_l × 10 in the vessel file,
     resume with --runs 3 → exit 2 naming the file, results.csv byte-identical."""
+    no_plots(monkeypatch)
+    # the same closed loop with CasADi's virtual machine instead of generated C: the session's
+    # private code cache would otherwise compile the plant first (≈ 30 s on this machine)
+    real_run = simulate.run
+    monkeypatch.setattr(simulate, "run", lambda scenario, progress=False, **kw: real_run(scenario, progress, native=False))
     vessel = tmp_path / "vessel.toml"
     shutil.copyfile(ROOT / "models" / "minerva.toml", vessel)
     camp = tmp_path / "c.toml"

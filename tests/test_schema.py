@@ -96,9 +96,18 @@ def _timeseries_without_wall_clock(folder: Path) -> list[list[str]]:
 
 
 def _run_and_rerun(tmp_path: Path, scenario, overrides, name: str):
-    from rovctl.simulate import run, write_run
+    from rovctl.scenario import merge
+    from rovctl.simulate import run as _run, write_run
+
+    def run(sc):
+        # the CasADi VM and the Python loop: no C compilation in a fresh test cache (the compiled
+        # engines are checked against these in test_fastloop / test_simulate); the property under
+        # test — same resolved input, same output — is the engine's own either way
+        return _run(sc, native=False, engine="python")
 
     s = load_scenario(scenario, overrides=overrides)
+    if s.controller_type == "nmpc":  # likewise the NMPC's generated C code
+        s = load_scenario(scenario, overrides=merge(overrides, {"controller": {"nmpc": {"solver": {"compile": False}}}}))
     first = write_run(run(s), tmp_path / f"{name}_a", plots=False)
     resolved = first / "scenario.toml"
     text = resolved.read_text()
@@ -253,4 +262,5 @@ def test_input_files_lists_every_file_read(tmp_path):
                 mpc / "default.toml", scen / "grid.npy", scen / "theta.toml"]
     assert s.input_files == tuple(str(p.resolve()) for p in expected)
     assert all(Path(f).is_absolute() for f in s.input_files)
-    assert s.with_controller("mrac").input_files == tuple(str(p.resolve()) for p in expected if p.parent != mpc)
+    # the same scenario flown by another controller reads the same files ([controller.nmpc] is still given)
+    assert s.with_controller("mrac").input_files == s.input_files

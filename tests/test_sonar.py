@@ -10,7 +10,7 @@ import pytest
 from rovctl.model import rotation_matrix as rotation_matrix_casadi
 from rovctl.params import Sonar, load_vessel
 from rovctl.seabed import Seabed
-from rovctl.sonar import BottomFollower, SeabedEstimate, SonarArray, SonarConfig, estimate_seabed, rotation_matrix
+from rovctl.sonar import BottomFollower, SeabedEstimate, SonarArray, estimate_seabed, rotation_matrix
 from rovctl.errors import InputError
 
 MINERVA = Path(__file__).resolve().parents[1] / "models" / "minerva.toml"
@@ -211,14 +211,8 @@ def test_dropouts_are_seeded_and_at_the_given_rate(sonars):
     assert abs(ok.std() - 0.05) < 4 * 0.05 / math.sqrt(2 * ok.size)  # noise std, 4 standard errors
 
 
-def test_sonar_config_validation():
-    cfg = SonarConfig.from_dict({"noise_std": 0.05, "dropout_probability": 0.1}, "s.toml")
-    assert cfg.to_dict()["residual_threshold"] == pytest.approx(0.25)
-    with pytest.raises(InputError) as exc:
-        SonarConfig.from_dict({"noise": 0.05}, "s.toml")
-    assert exc.value.key == "sonar.noise"
-    with pytest.raises(InputError, match="dropout_probability"):
-        SonarConfig.from_dict({"dropout_probability": 1.5}, "s.toml")
+def test_sonar_array_needs_a_generator():
+    # (the sonar's scenario keys are [sensors.sonar], checked by the scenario schema: tests/test_schema.py)
     with pytest.raises(InputError, match="random generator"):
         SonarArray((Sonar("a", np.zeros(3), np.array([0, 0, 1.0]), 10.0),), noise_std=0.1)
 

@@ -234,3 +234,55 @@ def test_which_failures_the_allocation_can_absorb():
     assert np.linalg.matrix_rank(H) == 2
     assert needed_dofs_actuated(T, mask("lateral"), True)[0] is False
     assert needed_dofs_actuated(T, mask("lateral"), False) == (True, [])
+
+
+def test_a_diverging_observer_puts_the_vehicle_in_the_safe_state():
+    """Every position fix an outlier 20 m off, and reacquisition off: the EKF gates every fix, the
+    supervisor's ``observer`` condition holds, the safe state follows observer_timeout later and the
+    abort abort_timeout after that. The same run with clean fixes has no event (so the condition is
+    not merely always on)."""
+    base = ROOT / "scenarios" / "thesis_experiment.toml"
+    over = {"scenario": {"duration": 25.0}, "controller": {"state": "observer"},
+            "observer": {"reacquire_states": []}, "supervisor": {"observer_timeout": 5.0, "abort_timeout": 10.0}}
+    clean = run(load_scenario(base, overrides=over))
+    assert clean.metrics["events"] == []
+    bad = run(load_scenario(base, overrides={**over, "sensors": {"outlier_probability": 1.0, "outlier_size": 20.0}}))
+    ev = bad.metrics["events"]
+    assert [e["event"] for e in ev] == ["safe", "abort"] and ev[0]["condition"] == "observer"
+    sensors_dt = bad.scenario.sensors.dt
+    # the first fix (t = 0) is gated; the condition then holds without a break
+    assert ev[0]["t"] == pytest.approx(5.0, abs=sensors_dt)
+    assert ev[1]["t"] - ev[0]["t"] == pytest.approx(10.0, abs=bad.scenario.controller_dt * 1.01)
+    assert bad.metrics["mission_complete"] is False and bad.metrics["abort_reason"].startswith("observer")
+
+
+def test_losing_both_verticals_is_a_fault_the_mission_cannot_absorb(tmp_path):
+    """Heave is produced by the two verticals only: with both gone at 5 s the supervisor logs the
+    fault, goes to the safe state at once and aborts abort_timeout later; losing one is absorbed."""
+    p = _survey_file(tmp_path, faults={"failed_thrusters": [{"name": "vertical_1", "time": 5.0},
+                                                            {"name": "vertical_2", "time": 5.0}]},
+                     supervisor={"abort_timeout": 10.0})
+    res = run(load_scenario(p, overrides={"scenario": {"duration": 40.0}}))
+    ev = res.metrics["events"]
+    assert [e["event"] for e in ev] == ["fault", "safe", "abort"]
+    assert ev[0]["t"] == pytest.approx(5.0) and ev[1]["t"] == pytest.approx(5.0)
+    assert ev[2]["t"] == pytest.approx(15.0, abs=res.scenario.controller_dt * 1.01)
+    assert "heave" in res.metrics["abort_reason"]
+    one = _survey_file(tmp_path, "one.toml", faults={"failed_thrusters": [{"name": "vertical_1", "time": 5.0}]})
+    res1 = run(load_scenario(one, overrides={"scenario": {"duration": 20.0}}))
+    assert res1.metrics["events"] == []
+
+
+def test_solver_failures_trigger_after_their_timeout():
+    cfg = SupervisorConfig(solver_timeout=0.5, resume_time=0.2)
+    sup = Supervisor(cfg, settle_time=1.0)
+    from rovctl.guidance import hold_reference
+
+    ref = hold_reference(0.0, 0.0, 10.0, 0.0)
+    x = np.r_[0.0, 0.0, 10.0, np.zeros(9)]
+    dt = 0.1
+    for k in range(30):
+        t = k * dt
+        failed = 1.0 <= t < 1.45 or 2.0 <= t < 2.6  # 0.4 s of failures is tolerated, 0.6 s is not
+        sup.step(t, dt, ref if sup.mode == MODES["mission"] else None, x, {"solver": failed})
+    assert [(e["event"], round(e["t"], 6)) for e in sup.events] == [("safe", 2.5), ("resume", 2.8)]

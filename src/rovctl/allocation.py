@@ -26,7 +26,9 @@ Three methods, built by :func:`make_allocator`:
 
 Every call returns an :class:`AllocationResult`: the commanded forces u, the shaft speeds, the forces
 the thrusters deliver at those speeds, the achieved τ, the unallocated part τ − τ_achieved and the
-saturation flags.
+saturation flags. A demand more than :data:`BEYOND_REACH` times beyond the thrusters' reach is
+allocated along its own direction at that scale and flagged ``beyond_reach`` (far beyond reach the
+QP's numbers lose their meaning to rounding: at 10¹⁶ N OSQP returned a reversed force as solved).
 
 The rpm of each thruster comes from its own force↔speed mapping (:func:`rovctl.thrusters.force_to_rpm`).
 ``mapping={"lateral": "port"}`` reproduces the thesis's sea-trial bug: the lateral thruster's rpm is
@@ -44,6 +46,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from .config import Field, Schema, choice, number, string
 from .errors import InputError
 from .params import DOF_NAMES, VesselParameters
 from .thrusters import (
@@ -57,6 +60,7 @@ from .thrusters import (
 )
 
 __all__ = [
+    "ALLOCATION",
     "METHODS",
     "DEFAULT_DOF_WEIGHTS",
     "SLACK_SCALE",
@@ -123,8 +127,8 @@ class AllocationResult:
     iterations : int
         OSQP iterations (0 for the closed-form methods).
     beyond_reach : bool
-        True if the demand was more than :data:`BEYOND_REACH` times what the thrusters can give and
-        was scaled down along its own direction before allocation (``tau_demand`` and
+        True if a component of τ was more than :data:`BEYOND_REACH` times the largest |τ_j| the
+        thrusters can give and the demand was scaled down along its own direction before allocation (``tau_demand`` and
         ``tau_unallocated`` still refer to the demand as given).
     """
 
@@ -220,16 +224,9 @@ def _per_thruster(params: VesselParameters, value, default: float, key: str, sou
 
 
 def _number(v, source, key, positive: bool, allow_inf: bool) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
-        raise InputError(f"must be a number, got {v!r}", source, key)
-    v = float(v)
-    if np.isnan(v) or (np.isinf(v) and not (allow_inf and v > 0)):
-        raise InputError(f"must be a finite number, got {v}", source, key)
-    if positive and v <= 0:
-        raise InputError(f"must be positive, got {v}", source, key)
-    if not positive and v < 0:
-        raise InputError(f"must not be negative, got {v}", source, key)
-    return v
+    """One weight or limit: > 0 (``positive``) or ≥ 0, +inf only with ``allow_inf``."""
+    f = number(gt=0.0, allow_inf=allow_inf) if positive else number(ge=0.0, allow_inf=allow_inf)
+    return float(f.check(v, source, key))
 
 
 def _dof_weights(value, source, key="dof_weights") -> np.ndarray:
@@ -255,6 +252,35 @@ def _dof_weights(value, source, key="dof_weights") -> np.ndarray:
     return out
 
 
+def _rate_limits(v, source, key):
+    if isinstance(v, Mapping):
+        return {k: _number(x, source, f"{key}.{k}", True, True) for k, x in v.items()}
+    return _number(v, source, key, True, True)
+
+
+def _names(v, source, key) -> tuple:
+    if isinstance(v, str):
+        v = [v]
+    if not isinstance(v, (list, tuple)) or not all(isinstance(f, str) for f in v):
+        raise InputError("must be a list of thruster names", source, key)
+    return tuple(v)
+
+
+ALLOCATION = Schema("allocation", {
+    "method": choice(METHODS, "qp", "allocation method"),
+    "weights": Field("map", None, "W's diagonal by thruster name (default 1)", item=number(gt=0.0)),
+    "dof_weights": Field("any", None, "weights of the DOFs surge … yaw (6 numbers or a table by DOF; default "
+                         "DEFAULT_DOF_WEIGHTS)", parser=lambda v, s, k: tuple(float(x) for x in _dof_weights(v, s, k)),
+                         text="6 numbers ≥ 0 or table by DOF"),
+    "rate_limits": Field("any", None, "thruster rate limits: one number or a table by thruster (default: the "
+                         "vessel file's)", unit="N/s", parser=_rate_limits, text="number > 0 or table by thruster"),
+    "failed": Field("any", (), "failed thruster names", parser=_names, text="list of thruster names"),
+    "mapping": Field("map", None, "use another thruster's rpm mapping {thruster = other} (the sea-trial bug)",
+                     item=string()),
+}, doc="thrust allocation")
+"""The ``[allocation]`` table, declared once."""
+
+
 @dataclass(frozen=True)
 class AllocationConfig:
     """Allocation settings as data (a scenario's ``[allocation]`` table).
@@ -274,49 +300,14 @@ class AllocationConfig:
     mapping: Mapping[str, str] | None = None
     source: str = field(default="<dict>", compare=False)
 
-    KEYS = ("method", "weights", "dof_weights", "rate_limits", "failed", "mapping")
-
     @classmethod
     def from_dict(cls, d: Mapping, source="<dict>") -> "AllocationConfig":
-        """Validate a parsed table; unknown keys and wrong types raise InputError(msg, source, key)."""
-        src = str(source)
-        if not isinstance(d, Mapping):
-            raise InputError("must be a table", src, "allocation")
-        for k in d:
-            if k not in cls.KEYS:
-                raise InputError(f"unknown key (allowed: {', '.join(cls.KEYS)})", src, k)
-        method = d.get("method", "qp")
-        if method not in METHODS:
-            raise InputError(f"unknown method {method!r} (use {', '.join(METHODS)})", src, "method")
-        weights = d.get("weights")
-        if weights is not None:
-            if not isinstance(weights, Mapping):
-                raise InputError("must be a table {thruster = weight}", src, "weights")
-            for k, v in weights.items():
-                _number(v, src, f"weights.{k}", True, False)
-        dofw = d.get("dof_weights")
-        if dofw is not None:
-            dofw = _dof_weights(dofw, src)
-            dofw = tuple(float(v) for v in dofw)
-        rl = d.get("rate_limits")
-        if rl is not None:
-            if isinstance(rl, Mapping):
-                for k, v in rl.items():
-                    _number(v, src, f"rate_limits.{k}", True, True)
-            else:
-                _number(rl, src, "rate_limits", True, True)
-        failed = d.get("failed", ())
-        if isinstance(failed, str):
-            failed = (failed,)
-        if not isinstance(failed, (list, tuple)) or not all(isinstance(f, str) for f in failed):
-            raise InputError("must be a list of thruster names", src, "failed")
-        mapping = d.get("mapping")
-        if mapping is not None and (not isinstance(mapping, Mapping)
-                                    or not all(isinstance(k, str) and isinstance(v, str) for k, v in mapping.items())):
-            raise InputError("must be a table {thruster = other_thruster}", src, "mapping")
-        return cls(method=method, weights=None if weights is None else dict(weights), dof_weights=dofw,
-                   rate_limits=rl if not isinstance(rl, Mapping) else dict(rl), failed=tuple(failed),
-                   mapping=None if mapping is None else dict(mapping), source=src)
+        """Validate a parsed table (:data:`ALLOCATION`); errors are InputError(msg, source, "allocation.<key>")."""
+        return cls(**ALLOCATION.parse(d, str(source)), source=str(source))
+
+    def to_dict(self) -> dict:
+        """The ``[allocation]`` table with every default filled in."""
+        return ALLOCATION.dump(self)
 
     def make(self, params: VesselParameters, dt: float | None = None) -> "Allocator":
         """The allocator for ``params``; thruster names are checked here (InputError naming the key)."""
@@ -325,15 +316,15 @@ class AllocationConfig:
                 for name in table:
                     if name not in params.thruster_names:
                         raise InputError(f"unknown thruster {name!r}; the model has {', '.join(params.thruster_names)}",
-                                         self.source, f"{key}.{name}")
+                                         self.source, f"allocation.{key}.{name}")
         if self.mapping:
             for name, other in self.mapping.items():
                 if other not in params.thruster_names:
-                    raise InputError(f"unknown thruster {other!r}", self.source, f"mapping.{name}")
+                    raise InputError(f"unknown thruster {other!r}", self.source, f"allocation.mapping.{name}")
         for name in self.failed:
             if name not in params.thruster_names:
                 raise InputError(f"unknown thruster {name!r}; the model has {', '.join(params.thruster_names)}",
-                                 self.source, "failed")
+                                 self.source, "allocation.failed")
         return make_allocator(params, method=self.method, weights=self.weights, dof_weights=self.dof_weights,
                               failed=self.failed, rate_limit=self.rate_limits, mapping=self.mapping, dt=dt)
 
@@ -375,6 +366,7 @@ class Allocator:
         self._u_min_nominal, self._u_max_nominal = force_bounds(params)
         # the largest |τ_j| the force box gives in any DOF (the scale of "beyond reach")
         self._reach = float(np.max(np.abs(T) @ np.maximum(np.abs(self._u_min_nominal), np.abs(self._u_max_nominal))))
+        self._beyond = BEYOND_REACH * self._reach  # |τ_j| above which a demand is "beyond reach"
         self._sat_tol = _SAT_RTOL * np.maximum(self._u_max_nominal - self._u_min_nominal, 1e-12)
         # (h_forward, h_reverse) used to command rpm, and the thrusters' own (true) ones
         hf, hr = mapping_coefficients(params, self.mapping or None)
@@ -444,13 +436,19 @@ class Allocator:
             when a previous u and dt are known.
         """
         tau = np.array(tau, dtype=float).reshape(6)
-        if not np.isfinite(tau.sum()):  # one reduction instead of an elementwise test
-            raise InputError(f"tau must be 6 finite numbers, got {tau.tolist()}", key="tau")
+        # two reductions that cannot overflow (max and min; NaN fails both comparisons) on the common
+        # path, which runs every control step; the elementwise tests only for a demand that is
+        # non-finite or beyond reach
+        beyond = not (tau.max() <= self._beyond and tau.min() >= -self._beyond)
+        if beyond:
+            if not np.all(np.isfinite(tau)):
+                raise InputError(f"tau must be 6 finite numbers, got {tau.tolist()}", key="tau")
+            # far beyond reach: allocate the same direction at BEYOND_REACH × reach (see BEYOND_REACH)
+            tau_solve = tau * (self._beyond / np.max(np.abs(tau)))
+        else:
+            tau_solve = tau
         lo, hi, rate_on = self._bounds(u_prev, dt)
-        peak = float(np.max(np.abs(tau)))
-        beyond = peak > BEYOND_REACH * self._reach
-        # far beyond reach: allocate the same direction at BEYOND_REACH × reach (see BEYOND_REACH)
-        u, status, fallback, iters = self._solve(tau * (BEYOND_REACH * self._reach / peak) if beyond else tau, lo, hi)
+        u, status, fallback, iters = self._solve(tau_solve, lo, hi)
         # the solver meets the bounds to its tolerance; make them exact
         u = np.minimum(np.maximum(u, lo), hi)
         self.u_last = u

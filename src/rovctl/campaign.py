@@ -103,10 +103,15 @@ with one line naming what changed (exit code 2) before anything runs or is writt
 run function of your own (``run_fn``), which rovctl cannot look into, only the base scenario's
 bytes are recorded.
 
-At most :data:`MAX_RUNS` runs: the run specifications are made one at a time from the run id (never
-a list of all of them), and at most a few runs per worker are in flight on Dask at once.
 ``DIR/summary.json``: success rate, metric statistics, the worst runs with their seeds and
-overrides to re-run them; ``DIR/success.png``, ``DIR/metrics.png``, ``DIR/worst.png``.
+overrides to re-run them; ``DIR/success.png``, ``DIR/metrics.png``, ``DIR/worst.png`` (user strings
+such as the campaign name are drawn literally, never as mathtext).
+
+Size
+----
+At most :data:`MAX_RUNS` runs per campaign. The run specifications are made one at a time from the
+run id (never a list of all of them), and at most a few runs per worker are in flight on Dask at
+once, so the memory before the first run does not grow with ``runs``.
 """
 
 from __future__ import annotations
@@ -774,6 +779,15 @@ def run_campaign(
     -------
     dict
         The summary (as written to summary.json).
+
+    Raises
+    ------
+    InputError
+        Before anything is written or run: ``out_dir`` is a file, below a file or not writable; a
+        bad ``max_runs`` or ``workers``; the base scenario is missing; a run's scenario does not
+        load with its overrides; ``out_dir`` holds another campaign's results, or results made from
+        input files that have changed since (named); a corrupt campaign.json, results.csv or
+        timings.csv; ``scheduler`` cannot be reached.
     """
     # every check comes before anything is written: the output folder, the arguments, every run's
     # scenario, the record of an earlier invocation, the scheduler
@@ -816,7 +830,8 @@ def run_campaign(
         out_dir.mkdir(parents=True, exist_ok=True)
         if meta is not None:
             write_json(out_dir / "campaign.json", meta)
-        n_new, elapsed = _run_pending(campaign, out_dir, pending, rows, timings, run_fn, workers, client, progress)
+        n_new, elapsed = _run_pending(campaign, out_dir, n_runs, pending, rows, timings, run_fn, workers, client,
+                                      progress)
     finally:
         if client is not None:
             client.close()
@@ -833,13 +848,13 @@ def run_campaign(
     return summary
 
 
-def _run_pending(campaign, out_dir, pending, rows, timings, run_fn, workers, client, progress) -> tuple[int, float]:
-    """Run the ``pending`` run ids, rewriting results.csv and timings.csv after each; (runs, s)."""
+def _run_pending(campaign, out_dir, n_runs, pending, rows, timings, run_fn, workers, client, progress) -> tuple[int, float]:
+    """Run the ``pending`` run ids (of the first ``n_runs``), rewriting results.csv and timings.csv after
+    each; returns (runs executed, elapsed s)."""
     results_path = out_dir / "results.csv"
     timings_path = out_dir / "timings.csv"
     dim_names = campaign.dimension_names
     scenario = str(campaign.scenario)
-    n_runs = len(rows) + len(pending)
     t0 = time.perf_counter()
     n_new = 0
 

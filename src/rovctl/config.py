@@ -35,8 +35,8 @@ Usage (a new ``[supervisor]`` table)::
 
 The field's name is the TOML key; ``attr=`` maps it to a differently named attribute, and a
 ``table`` field with ``flatten=True`` reads its sub-table's attributes from the same object.
-:class:`Table` is the imperative view used by tables not yet declared; its checks are the
-same functions the fields use, so the messages are the same.
+:class:`Table` only tracks which keys of a table were read (the scenario's top level, whose
+tables belong to several modules); every value is checked by a declared field.
 
 Why a small layer of our own rather than pydantic/msgspec: the tables are few and flat, the
 values are numpy arrays and physical bounds, errors must be one line with the file and the
@@ -194,7 +194,9 @@ class Field:
             if self.n is None:  # any length ≥ 1; one number is a list of one
                 if isinstance(v, (int, float)) and not isinstance(v, bool):
                     v = [v]
-                n = len(v) if isinstance(v, (list, tuple)) and len(v) else 1
+                if not isinstance(v, (list, tuple)) or not v:
+                    raise InputError(f"must be a number or a non-empty list of numbers, got {v!r}", src, key)
+                n = len(v)
                 return self._array(v, src, key, (n,))
             return self._array(v, src, key, (self.n,))
         if k == "matrix":
@@ -216,7 +218,13 @@ class Field:
                 raise InputError("must be a list" + (" of tables" if self.schema else ""), src, key)
             if self.schema is not None:
                 return [self.schema.parse(x, src, f"{key}[{i}]", base_dir=base_dir) for i, x in enumerate(v)]
-            return [self.item.check(x, src, f"{key}[{i}]", base_dir) for i, x in enumerate(v)]
+            out = []
+            for i, x in enumerate(v):  # the key stays the TOML key; the entry is named in the message
+                try:
+                    out.append(self.item.check(x, src, key, base_dir))
+                except InputError as exc:
+                    raise InputError(f"entry {i + 1}: {exc.reason}", src, key) from None
+            return out
         if k == "map":
             if v is None:
                 v = {}
@@ -546,11 +554,12 @@ def markdown_tables(schemas: Iterable[Schema]) -> str:
     return "\n".join(s.markdown() for s in schemas)
 
 
-# -- the imperative view for tables not (yet) declared ------------------------------------------
+# -- the view of a table whose keys are read by several owners ----------------------------------
 
 
 class Table:
-    """A view of one TOML table that records which keys were read (same checks as :class:`Field`).
+    """A view of one TOML table that records which keys were read, for a table whose sub-tables
+    are handed to their owners' schemas (the scenario's top level); :meth:`finish` rejects the rest.
 
     Parameters
     ----------
@@ -589,43 +598,6 @@ class Table:
         """The sub-table ``name`` (empty if absent) as a :class:`Table`."""
         self._used.add(name)
         return Table(self.data.get(name), self.source, self.key(name))
-
-    def field(self, name: str, f: Field):
-        """The value of ``name`` checked by the field ``f`` (its default if absent)."""
-        self._used.add(name)
-        if name in self.data:
-            return f.check(self.data[name], self.source, self.key(name))
-        if f.default is REQUIRED:
-            raise InputError("missing key", self.source, self.key(name))
-        return None if f.default is None else f.check(f.default, self.source, self.key(name))
-
-    def number(self, name: str, default=None, *, min=None, max=None, positive=False, allow_inf=False) -> float:
-        """A finite number (``default`` if absent), checked against the bounds given."""
-        return self.field(name, Field("number", REQUIRED if default is None else default,
-                                      min=0.0 if positive else min, min_open=positive, max=max,
-                                      allow_inf=allow_inf, convert=float))
-
-    def integer(self, name: str, default=None, *, min=None) -> int:
-        """An integer (``default`` if absent), at least ``min``."""
-        return self.field(name, Field("integer", REQUIRED if default is None else default, min=min))
-
-    def boolean(self, name: str, default: bool) -> bool:
-        """true or false (``default`` if absent)."""
-        return self.field(name, Field("boolean", default))
-
-    def string(self, name: str, default=None, choices: Iterable[str] | None = None) -> str:
-        """A string (``default`` if absent), one of ``choices`` if given."""
-        d = REQUIRED if default is None else default
-        f = Field("string", d) if choices is None else Field("choice", d, choices=tuple(choices))
-        if name not in self.data and default is not None:
-            self._used.add(name)
-            return default
-        return self.field(name, f)
-
-    def vector(self, name: str, n: int, default=None, *, nonnegative=False, broadcast=True) -> np.ndarray:
-        """A list of ``n`` numbers (a single number is broadcast when ``broadcast``)."""
-        return self.field(name, Field("vector", REQUIRED if default is None else default, n=n,
-                                      broadcast=broadcast, min=0.0 if nonnegative else None))
 
     def finish(self) -> None:
         """Raise for any key that no reader asked for (an unknown key)."""

@@ -337,6 +337,12 @@ def _attachment(params: VesselParameters, attachment):
     return a
 
 
+#: sane magnitudes for :func:`steady_offsets`: ten tonnes of tether pull is far beyond any ROV
+#: umbilical's breaking load; an attachment 100 m from the body origin is not on the vehicle
+STEADY_FORCE_LIMIT = 1.0e5
+STEADY_ATTACHMENT_LIMIT = 100.0
+
+
 def steady_offsets(model: VesselModel, cable_force, attachment=None, allocation: str = "exact", failed=(),
                    include_disturbance: bool = False, eta_d=None) -> dict:
     """Steady roll and pitch under a constant cable force, position and heading held.
@@ -370,6 +376,13 @@ def steady_offsets(model: VesselModel, cable_force, attachment=None, allocation:
         params = model.params
     r_c = _attachment(params, attachment)
     F = np.asarray(cable_force, float).reshape(3)
+    # the equilibrium solve squares these; an overflow inside scipy is not a message for a user
+    if not (np.all(np.isfinite(F)) and np.max(np.abs(F)) <= STEADY_FORCE_LIMIT):
+        raise InputError(f"must be 3 finite forces of at most {STEADY_FORCE_LIMIT:g} N, got {F.tolist()}",
+                         key="cable_force")
+    if not (np.all(np.isfinite(r_c)) and np.max(np.abs(r_c)) <= STEADY_ATTACHMENT_LIMIT):
+        raise InputError(f"must be a finite body-frame point within {STEADY_ATTACHMENT_LIMIT:g} m, "
+                         f"got {np.asarray(r_c).tolist()}", key="attachment")
     eta0 = np.zeros(6) if eta_d is None else np.asarray(eta_d, float).reshape(6)
     T = thrust_configuration(params)
     if failed:

@@ -19,10 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import Table
+from .config import REQUIRED, Schema, integer, number, vector
 from .guidance import Reference
 
-__all__ = ["ExcitationConfig", "ExcitationReference"]
+__all__ = ["EXCITATION", "ExcitationConfig", "ExcitationReference"]
 
 
 @dataclass(frozen=True)
@@ -48,29 +48,23 @@ class ExcitationConfig:
 
     @classmethod
     def from_dict(cls, d, source) -> "ExcitationConfig":
-        t = Table(d, source, "excitation")
-        f = t.raw("frequencies", [0.013, 0.031, 0.067, 0.11])
-        try:
-            freqs = np.array(f, dtype=float).ravel()
-        except (TypeError, ValueError):
-            freqs = np.array([])
-        if freqs.size == 0 or np.any(~np.isfinite(freqs)) or np.any(freqs <= 0):
-            from .errors import InputError
-
-            raise InputError("must be a non-empty list of positive frequencies (Hz)", source, "excitation.frequencies")
-        cfg = cls(
-            amplitude=t.vector("amplitude", 6, nonnegative=True),
-            frequencies=freqs,
-            ramp_time=t.number("ramp_time", 20.0, min=0.0),
-            seed=t.integer("seed", 0, min=0),
-        )
-        t.finish()
-        return cfg
+        """Validate an ``[excitation]`` table (:data:`EXCITATION`)."""
+        return cls(**EXCITATION.parse(d, source))
 
     def to_dict(self) -> dict:
         """The table with every default filled in."""
-        return {"amplitude": self.amplitude.tolist(), "frequencies": self.frequencies.tolist(),
-                "ramp_time": self.ramp_time, "seed": self.seed}
+        return EXCITATION.dump(self)
+
+
+EXCITATION = Schema("excitation", {
+    "amplitude": vector(6, REQUIRED, "peak excursion per DOF (split over the frequencies)", unit="m, rad", ge=0.0,
+                        broadcast=True),
+    "frequencies": vector(None, [0.013, 0.031, 0.067, 0.11], "shared by every DOF, incommensurate", unit="Hz",
+                          gt=0.0),
+    "ramp_time": number(20.0, "raised-cosine fade-in of the amplitudes", unit="s", ge=0.0),
+    "seed": integer(0, "seeds the phases (independent of the scenario's seed)", ge=0),
+}, doc="multi-sine identification manoeuvre (instead of [guidance])")
+"""The ``[excitation]`` table, declared once."""
 
 
 class ExcitationReference:

@@ -25,14 +25,14 @@ desired roll and pitch are always zero, so J(Θ_d) reduces to a rotation about z
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping, NamedTuple, Sequence
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 from scipy.linalg import expm
 
+from .config import REQUIRED, Schema, boolean, choice, list_of, number, table
 from .errors import InputError
 
 __all__ = [
@@ -43,6 +43,7 @@ __all__ = [
     "WaypointGuidance",
     "LineOfSightGuidance",
     "IntegralLOSGuidance",
+    "GUIDANCE",
     "GuidanceConfig",
     "make_guidance",
     "wrap_to_pi",
@@ -60,24 +61,21 @@ def wrap_to_pi(angle: float) -> float:
     return (angle + math.pi) % _TWO_PI - math.pi
 
 
-def _positive(value, name: str, source=None, key: str | None = None) -> float:
+def _as_float(value, name: str, source, key) -> float:
     try:
-        v = float(value)
+        return float(value)
     except (TypeError, ValueError):
-        raise InputError(f"{name} must be a number, got {value!r}", source, key) from None
-    if not (math.isfinite(v) and v > 0.0):
-        raise InputError(f"{name} must be a positive finite number, got {v}", source, key)
-    return v
+        raise InputError(f"must be a number, got {value!r}", source, key or name) from None
+
+
+def _positive(value, name: str, source=None, key: str | None = None) -> float:
+    """A positive finite number (the schema's check; ``name`` is the key of an argument)."""
+    return float(number(gt=0.0).check(_as_float(value, name, source, key), source, key or name))
 
 
 def _nonnegative(value, name: str, source=None, key: str | None = None) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a number, got {value!r}", source, key) from None
-    if not (math.isfinite(v) and v >= 0.0):
-        raise InputError(f"{name} must be a non-negative finite number, got {v}", source, key)
-    return v
+    """A non-negative finite number (the schema's check)."""
+    return float(number(ge=0.0).check(_as_float(value, name, source, key), source, key or name))
 
 
 def _check_dt(dt: float) -> float:
@@ -1168,6 +1166,39 @@ _DEFAULT_LINE_ORDER = {"waypoints": "sequential", "los": "sequential", "ilos": "
 _DEFAULT_TURN = {"waypoints": "transit", "los": "transit", "ilos": "u_turn"}
 
 
+_WAYPOINTS = Schema("guidance.waypoints", {
+    "x": list_of(number(), REQUIRED, "north of each waypoint", unit="m"),
+    "y": list_of(number(), REQUIRED, "east of each waypoint", unit="m"),
+    "z": list_of(number(), REQUIRED, "depth of each waypoint", unit="m"),
+}, doc="waypoints, one column per coordinate")
+
+
+GUIDANCE = Schema("guidance", {
+    "type": choice(_TYPES, "waypoints", "waypoint guidance (thesis), LOS, or integral LOS (underactuated)"),
+    "waypoints": table(_WAYPOINTS, default=None,
+                       unparse=lambda wp: {c: [float(p[i]) for p in wp] for i, c in enumerate("xyz")}),
+    "acceptance_radius": number(1.0, "waypoint acceptance radius", unit="m", gt=0.0),
+    "U_r": number(0.3, "reference speed", unit="m/s", gt=0.0),
+    "T_U": number(30.0, "speed filter time constant", unit="s", gt=0.0),
+    "T_z": number(None, "depth filter time constant (default 50 for waypoints, the thesis; 2 for los/ilos)",
+                  unit="s", gt=0.0),
+    "omega": number(0.2, "heading reference model natural frequency", unit="rad/s", gt=0.0),
+    "zeta": number(1.0, "heading reference model damping", gt=0.0),
+    "heading_tolerance_deg": number(5.0, "heading tolerance", unit="deg", gt=0.0),
+    "depth_tolerance": number(0.5, "depth tolerance", unit="m", gt=0.0),
+    "lookahead": number(5.0, "LOS lookahead distance Δ", unit="m", gt=0.0),
+    "ilos_sigma": number(None, "ILOS integral gain σ (default U_r/4)", unit="m/s", ge=0.0),
+    "join": choice(_JOINS, "transit", "how survey line 0 is reached"),
+    "lead_in": number(None, "approach along each line's extension (default 0; 20 for ilos)", unit="m", ge=0.0),
+    "warm_start": boolean(True, "ILOS: carry the learnt current across segments"),
+    "line_order": choice(_LINE_ORDERS, None, "order of the survey lines (default sequential; racetrack for ilos)"),
+    "turn": choice(_TURNS, None, "how lines are joined (default transit; u_turn for ilos)"),
+    "turn_diameter": number(None, "least across-track span of a racetrack turn (default: the heading model's)",
+                            unit="m", ge=0.0),
+}, doc="reference models, waypoint guidance, LOS / ILOS")
+"""The ``[guidance]`` table, declared once."""
+
+
 @dataclass(frozen=True)
 class GuidanceConfig:
     """The scenario's ``[guidance]`` table, every default filled in.
@@ -1260,103 +1291,28 @@ class GuidanceConfig:
         InputError
             Unknown key, wrong type or value out of range, naming ``guidance.<key>``.
         """
-        if d is None:
-            d = {}
-        if not isinstance(d, Mapping):
-            raise InputError("must be a table", source, "guidance")
-        allowed = {f.name for f in dataclasses.fields(cls)}
-        for k in d:
-            if k not in allowed:
-                raise InputError(f"unknown key (allowed: {', '.join(sorted(allowed))})", source, f"guidance.{k}")
-
-        def key(name):
-            return f"guidance.{name}"
-
-        kind = d.get("type", "waypoints")
-        if kind not in _TYPES:
-            raise InputError(f"must be one of {', '.join(_TYPES)}, got {kind!r}", source, key("type"))
-
-        def number(name, default, positive=True):
-            if name not in d:
-                return default
-            v = d[name]
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise InputError(f"must be a number, got {v!r}", source, key(name))
-            check = _positive if positive else _nonnegative
-            return check(v, "value", source, key(name))
-
-        waypoints = None
-        if "waypoints" in d:
-            w = d["waypoints"]
-            if not isinstance(w, Mapping):
-                raise InputError("must be a table {x = [...], y = [...], z = [...]}", source, key("waypoints"))
-            for k in w:
-                if k not in ("x", "y", "z"):
-                    raise InputError("unknown key (allowed: x, y, z)", source, f"guidance.waypoints.{k}")
-            cols = []
-            for c in ("x", "y", "z"):
-                if c not in w:
-                    raise InputError("missing key", source, f"guidance.waypoints.{c}")
-                col = w[c]
-                if (not isinstance(col, Sequence) or isinstance(col, str)
-                        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in col)):
-                    raise InputError("must be a list of numbers", source, f"guidance.waypoints.{c}")
-                cols.append([float(v) for v in col])
+        v = GUIDANCE.parse(d, source)
+        kind = v["type"]
+        if v["waypoints"] is None and kind == "waypoints":
+            raise InputError("type 'waypoints' needs waypoints = {x = [...], y = [...], z = [...]}", source,
+                             "guidance.waypoints")
+        if v["waypoints"] is not None:
+            cols = [v["waypoints"][c] for c in "xyz"]
             if not len(cols[0]) == len(cols[1]) == len(cols[2]) or len(cols[0]) == 0:
                 raise InputError(f"x, y, z must be non-empty and of equal length (got {len(cols[0])}, "
-                                 f"{len(cols[1])}, {len(cols[2])})", source, key("waypoints"))
-            if not all(math.isfinite(v) for col in cols for v in col):
-                raise InputError("must be finite numbers", source, key("waypoints"))
-            waypoints = tuple(zip(*cols))
-        elif kind == "waypoints":
-            raise InputError("type 'waypoints' needs waypoints = {x = [...], y = [...], z = [...]}", source,
-                             key("waypoints"))
-
-        join = d.get("join", "transit")
-        if join not in _JOINS:
-            raise InputError(f"must be one of {', '.join(_JOINS)}, got {join!r}", source, key("join"))
-        warm = d.get("warm_start", True)
-        if not isinstance(warm, bool):
-            raise InputError(f"must be true or false, got {warm!r}", source, key("warm_start"))
-        line_order = d.get("line_order", _DEFAULT_LINE_ORDER[kind])
-        if line_order not in _LINE_ORDERS:
-            raise InputError(f"must be one of {', '.join(_LINE_ORDERS)}, got {line_order!r}", source,
-                             key("line_order"))
-        turn = d.get("turn", _DEFAULT_TURN[kind])
-        if turn not in _TURNS:
-            raise InputError(f"must be one of {', '.join(_TURNS)}, got {turn!r}", source, key("turn"))
-        U_r = number("U_r", 0.3)
-        return cls(
-            type=kind,
-            waypoints=waypoints,
-            acceptance_radius=number("acceptance_radius", 1.0),
-            U_r=U_r,
-            T_U=number("T_U", 30.0),
-            T_z=number("T_z", _DEFAULT_T_Z[kind]),
-            omega=number("omega", 0.2),
-            zeta=number("zeta", 1.0),
-            heading_tolerance_deg=number("heading_tolerance_deg", 5.0),
-            depth_tolerance=number("depth_tolerance", 0.5),
-            lookahead=number("lookahead", 5.0),
-            ilos_sigma=number("ilos_sigma", U_r / 4.0, positive=False),
-            join=join,
-            lead_in=number("lead_in", _DEFAULT_LEAD_IN[kind], positive=False),
-            warm_start=warm,
-            line_order=line_order,
-            turn=turn,
-            turn_diameter=number("turn_diameter", None, positive=False),
-        )
+                                 f"{len(cols[1])}, {len(cols[2])})", source, "guidance.waypoints")
+            v["waypoints"] = tuple(zip(*cols))
+        # the defaults that depend on the type
+        for name, default in (("T_z", _DEFAULT_T_Z[kind]), ("lead_in", _DEFAULT_LEAD_IN[kind]),
+                              ("line_order", _DEFAULT_LINE_ORDER[kind]), ("turn", _DEFAULT_TURN[kind]),
+                              ("ilos_sigma", v["U_r"] / 4.0)):
+            if v[name] is None:
+                v[name] = default
+        return cls(**v)
 
     def to_dict(self) -> dict:
         """Plain data for the resolved ``scenario.toml`` (round-trips through :meth:`from_dict`)."""
-        out: dict[str, Any] = {"type": self.type}
-        if self.waypoints is not None:
-            w = np.array(self.waypoints, dtype=float)
-            out["waypoints"] = {"x": w[:, 0].tolist(), "y": w[:, 1].tolist(), "z": w[:, 2].tolist()}
-        for f in dataclasses.fields(self):
-            if f.name not in ("type", "waypoints") and getattr(self, f.name) is not None:
-                out[f.name] = getattr(self, f.name)
-        return out
+        return GUIDANCE.dump(self)
 
 
 def make_guidance(config: GuidanceConfig, eta0, lines=None):

@@ -16,7 +16,13 @@ of τ (or thruster rpm) and states, :func:`identify` estimates θ as follows.
    ν̇ from ``VesselModel.body_acceleration`` (ν̇ = J⁻¹(η̈ − J̇ν)). Roll and pitch that are not
    logged are taken as 0 (the thesis assumes them passively stable, §5.1.2) and the K and M
    equations are then left out of the fit. x, y, z and ψ are required.
-3. Weighted least squares on the stacked rows of Φ: each DOF equation is weighted by 1/σ_d, its
+3. Weighted least squares on the stacked rows of Φ, in bounded memory: the log is processed in
+   chunks of midpoints; per DOF equation the R factor of [Φ_d s | τ_d] is accumulated by QR of the
+   stacked blocks, and the weighted problem's R (for any per-DOF weights) is the QR of the stacked
+   R_d / σ_d. Only the 18 numbers (η, ν, ν̇) of each midpoint are kept, and Φ is rebuilt chunk by
+   chunk for the residuals, so a 10⁶-row log needs ≈ 0.8 GB, not the 2.4 GB of its Φ (the same
+   numbers as one block, to rounding). A gap longer than the smoothing window is refused.
+   Weights: each DOF equation is weighted by 1/σ_d, its
    residual standard deviation (a first pass weights by the force scale of the DOF; σ_d is then
    re-estimated, floored at 10⁻³ of the force scale), and each parameter is scaled by its
    reference size s_j = |θ_nom,j| (or, for a nominal 0, the mean |θ_nom| of the non-zero
@@ -426,6 +432,15 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
     if n < 4 * n_points + 2:
         raise InputError(f"has {n} rows; the {window:g} s smoothing window needs at least {4 * n_points + 2}",
                          src, "rows")
+    # a gap longer than the smoothing window leaves the windows around it with samples on its two
+    # far sides only: the fitted derivatives there are not the vehicle's, so such a log is refused
+    span = max(float(window), n_points * dt_med)
+    gaps = np.diff(t)
+    if gaps.max() > span:
+        k = int(np.argmax(gaps))
+        raise InputError(f"a gap of {gaps[k]:.6g} s before this row is longer than the {span:.3g} s smoothing "
+                         "window (accelerations across it are undefined); split the log at the gap",
+                         src, f"row {k + 3}")
 
     # ---- logged states, ψ (and φ, θ) unwrapped --------------------------------------------------
     eta_log = np.zeros((n, 6))

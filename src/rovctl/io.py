@@ -105,8 +105,8 @@ def read_toml(path) -> dict:
     """Read a TOML file, raising :class:`InputError` with the file name on any problem."""
     path = check_input_file(path)
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
+        # utf-8-sig: a byte-order mark (which some editors write) is not part of the TOML
+        return tomllib.loads(path.read_bytes().decode("utf-8-sig"))
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"not valid TOML ({exc})", path) from None
     except UnicodeDecodeError:

@@ -54,12 +54,12 @@ import casadi as ca
 import numpy as np
 from scipy.stats import chi2
 
-from .config import Table
+from .config import Schema, choice, integer, list_of, number, table, vector
 from .errors import InputError
 from .integrators import rk4_step_variable
 from .params import STATE_NAMES, TAU_NAMES
 
-__all__ = ["ObserverConfig", "ExtendedKalmanFilter", "DEFAULT_MEASURED", "BIAS_DOF_NAMES"]
+__all__ = ["OBSERVER", "ObserverConfig", "ExtendedKalmanFilter", "DEFAULT_MEASURED", "BIAS_DOF_NAMES"]
 
 #: what Minerva measured at sea, thesis §5.1.4
 DEFAULT_MEASURED = ("x", "y", "z", "psi", "u", "r")
@@ -218,57 +218,88 @@ class ObserverConfig:
             noise, both ``gate_probability`` and ``gate_sigma``.
         """
         src = source
-        tab = Table(d, src, "observer")
-        bias_dofs = tab.raw("bias_dofs", ["X", "Y", "Z", "N"])
-        if not isinstance(bias_dofs, (list, tuple)) or not all(isinstance(v, str) for v in bias_dofs):
-            raise InputError("must be a list of DOF names (X, Y, Z, K, M, N)", src, tab.key("bias_dofs"))
-        nb = len(bias_dofs)
-        T_b = tab.number("bias_time_constant", 600.0, positive=True, allow_inf=True)
-        if tab.has("gate_probability") and tab.has("gate_sigma"):
-            raise InputError("give one of gate_probability, gate_sigma", src, tab.key("gate_sigma"))
-        if tab.has("gate_sigma"):
-            k = tab.number("gate_sigma", positive=True, allow_inf=True)
-            gate, p = k * k, None
+        v = OBSERVER.parse(d, src)
+        nb = len(v["bias_dofs"])
+        if v["gate_probability"] is not None and v["gate_sigma"] is not None:
+            raise InputError("give one of gate_probability, gate_sigma", src, "observer.gate_sigma")
+        if v["gate_sigma"] is not None:
+            gate, p = v["gate_sigma"] ** 2, None
         else:
-            p = tab.number("gate_probability", 0.9999, positive=True, max=1.0)
+            p = 0.9999 if v["gate_probability"] is None else v["gate_probability"]
             gate = float(chi2.ppf(p, 1)) if p < 1 else math.inf
-        reacq = tab.integer("reacquire_after", 3, min=0)
-        level = tab.number("level_std", 0.1, positive=True, allow_inf=True)
-        reacq_states = tab.raw("reacquire_states", ["x", "y", "z", "psi"])
-        if not isinstance(reacq_states, (list, tuple)) or not all(isinstance(v, str) for v in reacq_states):
-            raise InputError("must be a list of state names", src, tab.key("reacquire_states"))
 
-        def per_state(sub: Table, defaults: dict, with_bias: float | None):
-            vals = np.array([sub.number(s, defaults[s], min=0.0) for s in STATE_NAMES])
-            bias = None
-            if with_bias is not None:
-                bias = sub.vector("bias", nb, [with_bias] * nb, nonnegative=True)
-            sub.finish()
+        def per_state(name, bias_default):
+            t = v[name]
+            vals = np.array([t[s] for s in STATE_NAMES])
+            bias = np.full(nb, bias_default) if t["bias"] is None else t["bias"]
+            if bias.size == 1:
+                bias = np.full(nb, float(bias[0]))
+            if bias.shape != (nb,):
+                raise InputError(f"must be one number or {nb} (one per bias DOF)", src, f"observer.{name}.bias")
             return vals, bias
 
-        proc, bias_noise = per_state(tab.sub("process_noise"), _DEFAULT_PROCESS, 2.0)
-        init, init_bias = per_state(tab.sub("initial_std"), _DEFAULT_INITIAL, 100.0)
-        meas_tab = tab.sub("measurement_noise")
-        meas = {s: meas_tab.number(s, _DEFAULT_MEASUREMENT[s], positive=True) for s in STATE_NAMES}
-        meas_tab.finish()
-        tab.finish()
+        proc, bias_noise = per_state("process_noise", 2.0)
+        init, init_bias = per_state("initial_std", 100.0)
         try:
             return cls(
                 process_noise=proc,
                 bias_noise=bias_noise,
-                bias_time_constant=T_b,
-                bias_dofs=tuple(bias_dofs),
-                measurement_noise=meas,
+                bias_time_constant=v["bias_time_constant"],
+                bias_dofs=v["bias_dofs"],
+                measurement_noise=v["measurement_noise"],
                 initial_std=init,
                 initial_bias_std=init_bias,
                 gate=gate,
                 gate_probability=p,
-                reacquire_after=reacq,
-                reacquire_states=tuple(reacq_states),
-                level_std=level,
+                reacquire_after=v["reacquire_after"],
+                reacquire_states=v["reacquire_states"],
+                level_std=v["level_std"],
             )
         except InputError as exc:
             raise InputError(exc.reason, src, exc.key) from None
+
+    def to_dict(self) -> dict:
+        """The ``[observer]`` table with every default filled in (reads back to the same filter)."""
+        return OBSERVER.dump({
+            "bias_dofs": self.bias_dofs, "bias_time_constant": self.bias_time_constant,
+            "gate_probability": self.gate_probability,
+            "gate_sigma": None if self.gate_probability is not None else math.sqrt(self.gate),
+            "reacquire_after": self.reacquire_after, "reacquire_states": self.reacquire_states,
+            "level_std": self.level_std,
+            "process_noise": {**dict(zip(STATE_NAMES, self.process_noise)), "bias": self.bias_noise},
+            "measurement_noise": self.measurement_noise,
+            "initial_std": {**dict(zip(STATE_NAMES, self.initial_std)), "bias": self.initial_bias_std},
+        })
+
+
+def _per_state(name: str, defaults: dict, doc: str, bias_doc: str) -> Schema:
+    return Schema(f"observer.{name}", {
+        **{s: number(defaults[s], f"{doc} of {s}", ge=0.0) for s in STATE_NAMES},
+        "bias": vector(None, None, bias_doc, ge=0.0),
+    }, doc=doc)
+
+
+OBSERVER = Schema("observer", {
+    "bias_dofs": list_of(choice(BIAS_DOF_NAMES), ["X", "Y", "Z", "N"], "DOFs of the bias, in τ order",
+                         convert=tuple),
+    "bias_time_constant": number(600.0, "T_b of the Markov bias (inf: random walk)", unit="s", gt=0.0,
+                                 allow_inf=True),
+    "gate_probability": number(None, "χ²(1) gate at this probability (default 0.9999)", gt=0.0, le=1.0),
+    "gate_sigma": number(None, "or the gate as k standard deviations (d² ≤ k²)", gt=0.0, allow_inf=True),
+    "reacquire_after": integer(3, "consecutive rejections after which a fix is accepted (0: never)", ge=0),
+    "reacquire_states": list_of(choice(STATE_NAMES), ["x", "y", "z", "psi"], "channels that may be reacquired",
+                                convert=tuple),
+    "level_std": number(0.1, "roll/pitch level pseudo-measurement σ (inf: off)", unit="rad·√s", gt=0.0,
+                        allow_inf=True),
+    "process_noise": table(_per_state("process_noise", _DEFAULT_PROCESS, "process noise σ",
+                                      "bias driving noise σ, one or per bias DOF (default 2)")),
+    "measurement_noise": table(Schema("observer.measurement_noise", {
+        s: number(_DEFAULT_MEASUREMENT[s], f"measurement σ of {s}", gt=0.0) for s in STATE_NAMES},
+        doc="measurement noise σ")),
+    "initial_std": table(_per_state("initial_std", _DEFAULT_INITIAL, "initial σ",
+                                    "initial bias σ, one or per bias DOF (default 100)")),
+}, doc="the EKF's noise model and gating")
+"""The ``[observer]`` table, declared once."""
 
 
 class ExtendedKalmanFilter:
@@ -540,6 +571,13 @@ class ExtendedKalmanFilter:
             "n_available": int(avail.sum()),
         }
         return self._z[:12].copy()
+
+    @property
+    def gated(self) -> bool:
+        """True while some measured state's latest measurements were all rejected by the gate (it
+        stays true between measurement arrivals, until one is accepted): the supervisor's
+        ``observer`` condition, which triggers when this holds for ``observer_timeout``."""
+        return bool(np.any(self._consecutive > 0))
 
     def __repr__(self) -> str:
         return (f"ExtendedKalmanFilter({self.model.name!r}, measured={self.measured}, "

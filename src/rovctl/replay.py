@@ -9,9 +9,11 @@ closed-loop log can be replayed as it is.
 
 Integration: the input of row k is held from t_k to t_{k+1} (zero-order hold) and each interval
 is integrated exactly to its end with ⌈Δt_k / max_step⌉ equal RK4 substeps of the model's
-``dynamics`` (:func:`rovctl.integrators.rk4_step_variable`, all substeps of the log in one
-``mapaccum`` call per chunk, so there is no per-step Python overhead). The state is reported at
-every log time t_k.
+``dynamics`` (:func:`rovctl.integrators.rk4_step_variable`, the substeps in ``mapaccum`` calls
+of 1000, so there is no per-step Python overhead and a long gap is split over calls instead of
+being allocated: memory is bounded by the block and the number of rows). A log whose gaps need
+more than :data:`MAX_SUBSTEPS` substeps in all (a 10⁹ s gap at 0.01 s is 10¹¹) is refused with
+the row of its longest gap. The state is reported at every log time t_k.
 
 Comparison (per logged state s, over all rows, e = simulated − logged; angle errors φ, θ, ψ are
 wrapped to (−π, π] so a logged ψ wrapped at ±π does not count as a 2π error):

@@ -167,7 +167,57 @@ def plot_run(out_dir, result) -> list[Path]:
 
     if "altitude" in result.columns:
         written += _plot_survey(out, result, t, eta)
+    if result.metrics.get("events"):
+        written.append(_plot_supervision(out, result, t))
     return written
+
+
+def _plot_supervision(out: Path, result, t) -> Path:
+    """``supervisor.png``: the first supervised episode, from 30 s before its first event to 30 s
+    after its last (or the end of the run), with what the vehicle saw and what it did."""
+    events = result.metrics["events"]
+    c, d = result.columns, result.data
+    first = events[0]["t"]
+    last = next((e["t"] for e in events if e["event"] in ("resume", "abort") and e["t"] > first), t[-1])
+    win = (t >= first - 30.0) & (t <= last + 30.0)
+    tw = t[win]
+    survey = "altitude" in c
+    fig, axes = plt.subplots(3, 1, figsize=(11, 7.5), sharex=True)
+    if survey:
+        axes[0].plot(tw, d[win, c.index("altitude")], label="altitude (true)")
+        axes[0].plot(tw, d[win, c.index("altitude_est")], ".", ms=2, label="altitude (sonar estimate, held)")
+        floor = getattr(result.scenario.supervisor, "min_altitude", None)
+        if floor is not None:
+            axes[0].axhline(floor, color="r", lw=0.8, ls=":", label=f"floor {floor:g} m")
+        axes[0].set_ylabel("altitude [m]")
+        axes[1].plot(tw, d[win, c.index("seabed_depth")], label="seabed depth (true)")
+    else:
+        axes[0].plot(tw, np.hypot(d[win, c.index("x")] - d[win, c.index("x_d")],
+                                  d[win, c.index("y")] - d[win, c.index("y_d")]), label="horizontal error (true)")
+        axes[0].set_ylabel("error [m]")
+    axes[1].plot(tw, d[win, c.index("z")], label="vehicle depth z")
+    axes[1].plot(tw, d[win, c.index("z_d")], "--", label="z_d")
+    axes[1].invert_yaxis()
+    axes[1].set_ylabel("depth [m]")
+    axes[2].plot(tw, d[win, c.index("u")], label="surge speed u")
+    axes[2].plot(tw, d[win, c.index("u_d")], "--", label="u_d")
+    axes[2].set_ylabel("speed [m/s]")
+    axes[2].set_xlabel("t [s]")
+    _shade_modes(axes, tw, d[win, c.index("mode")])
+    for e in events:
+        if tw[0] <= e["t"] <= tw[-1]:
+            for ax in axes:
+                ax.axvline(e["t"], color="k", lw=0.6)
+            axes[0].annotate(e["event"], (e["t"], 1.0), xycoords=("data", "axes fraction"), fontsize=8,
+                             xytext=(2, -10), textcoords="offset points")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    reason = literal(events[0]["reason"])
+    fig.suptitle(f"{literal(result.scenario.name)}: supervisor\n{reason}", fontsize=10)
+    fig.tight_layout()
+    _save(fig, out / "supervisor.png")
+    return out / "supervisor.png"
 
 
 def _plot_survey(out: Path, result, t, eta) -> list[Path]:

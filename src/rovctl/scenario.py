@@ -6,7 +6,12 @@ campaigns), checks every key and builds a frozen :class:`Scenario`. Tables owned
 modules' config classes at load time, so an unknown key anywhere fails before anything runs.
 
 Paths inside a scenario (``model``, ``theta_hat_init``, ``controller.nmpc.config``, seabed files) are
-relative to the scenario file.
+relative to the scenario file; the resolved dump (:func:`scenario_to_dict`) writes them absolute, so a
+run folder's ``scenario.toml`` loads again from anywhere on that machine.
+
+The scenario's own tables are declared once below (:data:`SCENARIO`, :data:`RATES`, …, with
+:class:`rovctl.config.Schema`); the other modules declare theirs beside their config classes, and
+:func:`write_schema_docs` renders all of them into docs/scenarios.md.
 """
 
 from __future__ import annotations
@@ -47,6 +52,11 @@ def merge(base: Mapping, overrides: Mapping) -> dict:
 
 MAX_DURATION = 1e7
 """Largest ``scenario.duration``, s (116 days): a guard against a typo, far beyond any mission."""
+
+MAX_PLANT_SUBSTEPS = 1000
+"""Most plant RK4 steps per controller period: the period is one compiled CasADi function whose
+expression graph grows with the substeps (1000 at 0.01 s is a 10 s controller period; 1e-12 s would
+never finish building), so more is a typo, not a finer simulation."""
 
 SCENARIO = Schema("scenario", {
     "name": string(None, "name of the run (default: the file's stem)"),
@@ -164,13 +174,21 @@ DOCS_END = "<!-- END GENERATED -->"
 
 def documented_schemas() -> tuple:
     """Every declared configuration table, in the order of docs/scenarios.md."""
+    from .allocation import ALLOCATION
     from .environment import CURRENT
-    from .nmpc import NMPC_SCHEMA
-    from .params import VESSEL
-
+    from .excitation import EXCITATION
+    from .guidance import GUIDANCE
     from .mrac import MRAC_SCHEMA
+    from .nmpc import NMPC_SCHEMA
+    from .observer import OBSERVER
+    from .params import VESSEL
+    from .seabed import SEABED_SCHEMAS
+    from .supervisor import SUPERVISOR
+    from .survey import SURVEY
+    from .umbilical import UMBILICAL
 
-    return SCENARIO_SCHEMAS + (MRAC_SCHEMA, CURRENT, NMPC_SCHEMA, VESSEL)
+    return SCENARIO_SCHEMAS + (SUPERVISOR, MRAC_SCHEMA, ALLOCATION, GUIDANCE, EXCITATION, SURVEY,
+                               *SEABED_SCHEMAS.values(), OBSERVER, CURRENT, UMBILICAL, NMPC_SCHEMA, VESSEL)
 
 
 def schema_markdown() -> str:
@@ -503,6 +521,9 @@ def load_scenario(path, overrides: Mapping | None = None, _raw: Mapping | None =
         ratio = v / plant_dt
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise InputError(f"must be a whole multiple of plant_dt = {plant_dt:g} s (got {v:g})", src, f"rates.{key}")
+    if controller_dt / plant_dt > MAX_PLANT_SUBSTEPS + 1e-9:
+        raise InputError(f"gives {controller_dt / plant_dt:.3g} plant steps per controller period "
+                         f"(controller_dt = {controller_dt:g} s); at most {MAX_PLANT_SUBSTEPS}", src, "rates.plant_dt")
     ratio = thrust_dt / controller_dt
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise InputError(f"must be a whole multiple of controller_dt = {controller_dt:g} s", src, "rates.thrust_dt")
@@ -606,7 +627,7 @@ def load_scenario(path, overrides: Mapping | None = None, _raw: Mapping | None =
         umbilical = UmbilicalConfig.from_dict(top.raw("umbilical", {}), src)
     from .supervisor import SupervisorConfig
 
-    supervisor = SupervisorConfig.from_table(top.sub("supervisor"))
+    supervisor = SupervisorConfig.from_dict(top.raw("supervisor", {}), src)
     top.finish()
 
     return Scenario(
@@ -675,19 +696,9 @@ def _load_nmpc(t: Table, base: Path, src: str):
     return NMPCConfig.from_dict(merge(data, over), cfg_path)
 
 
-def _plain(obj):
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        d = obj.to_dict() if hasattr(obj, "to_dict") else {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
-        return {k: _plain(v) for k, v in d.items() if k != "source"}  # where it came from is not a setting
-    if isinstance(obj, Mapping):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    return obj
+def _plain(obj) -> dict:
+    """A config object's table: its ``to_dict``, which every config class derives from its schema."""
+    return None if obj is None else obj.to_dict()
 
 
 def scenario_to_dict(s: Scenario) -> dict:

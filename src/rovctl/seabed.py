@@ -28,9 +28,10 @@ from typing import Mapping
 
 import numpy as np
 
+from .config import REQUIRED, Field, Schema, choice, integer, number, path, vector
 from .errors import InputError
 
-__all__ = ["Seabed", "SeabedConfig", "SEABED_TYPES", "MAX_CELLS", "make_seabed", "survey_extent"]
+__all__ = ["Seabed", "SeabedConfig", "SEABED_SCHEMAS", "SEABED_TYPES", "MAX_CELLS", "make_seabed", "survey_extent"]
 
 SEABED_TYPES = ("synthetic", "file", "plane")
 MAX_CELLS = 4_000_000
@@ -591,48 +592,53 @@ def _read_csv_grid(path: Path) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------ config
-_KEYS = {
-    "synthetic": {
-        "type", "x_range", "y_range", "margin", "spacing", "mean_depth", "max_slope_deg", "seed",
-        "plane_fraction", "n_undulations", "wavelength_min", "wavelength_max",
-    },
-    "file": {"type", "path", "spacing", "origin"},
-    "plane": {"type", "x_range", "y_range", "margin", "spacing", "depth", "point", "slope_deg", "downhill_heading_deg"},
+def _spacing_value(v, source, key) -> tuple:
+    """A spacing: one number (dx = dy) or [dx, dy], m, positive."""
+    if isinstance(v, (list, tuple)):
+        return tuple(float(x) for x in vector(2, gt=0.0).check(v, source, key))
+    x = float(number(gt=0.0).check(v, source, key))
+    return (x, x)
+
+
+def _grid_fields() -> dict:
+    return {
+        "x_range": vector(2, None, "north [min, max] (default: the survey's box + margin)", unit="m", convert=tuple),
+        "y_range": vector(2, None, "east [min, max] (default: the survey's box + margin)", unit="m", convert=tuple),
+        "margin": number(20.0, "margin around the survey's bounding box", unit="m", ge=0.0),
+        "spacing": number(1.0, f"node spacing (the grid may have at most {MAX_CELLS:.0e} nodes)", unit="m", gt=0.0,
+                          convert=lambda v: (float(v), float(v)), unparse=lambda p: p[0]),
+    }
+
+
+SEABED_SCHEMAS = {
+    "synthetic": Schema("seabed", {
+        "type": choice(SEABED_TYPES, "synthetic", "synthetic, file or plane (each has its own keys)"),
+        **_grid_fields(),
+        "mean_depth": number(30.0, "mean depth", unit="m", gt=0.0),
+        "max_slope_deg": number(15.0, "largest slope", unit="deg", ge=0.0, lt=90.0),
+        "seed": integer(None, "seed of the relief (default: from the scenario's seabed stream)", ge=0),
+        "plane_fraction": number(0.5, "share of the relief that is a tilted plane", ge=0.0, le=1.0),
+        "n_undulations": integer(6, "number of undulations", ge=0),
+        "wavelength_min": number(15.0, "shortest undulation", unit="m", gt=0.0),
+        "wavelength_max": number(60.0, "longest undulation", unit="m", gt=0.0),
+    }, doc="seabed, type = \"synthetic\" (the default)"),
+    "file": Schema("seabed", {
+        "type": choice(SEABED_TYPES, "synthetic", "file"),
+        "path": path(REQUIRED, "a .csv or .npy grid of depths (rows north, columns east)", must_exist=False),
+        "spacing": Field("any", REQUIRED, "node spacing: one number or [dx, dy]", unit="m", parser=_spacing_value,
+                         text="number or 2 numbers > 0"),
+        "origin": vector(2, [0.0, 0.0], "position of node [0, 0]", unit="m", convert=tuple),
+    }, doc="seabed, type = \"file\""),
+    "plane": Schema("seabed", {
+        "type": choice(SEABED_TYPES, "synthetic", "plane"),
+        **_grid_fields(),
+        "depth": number(REQUIRED, "depth at point", unit="m"),
+        "point": vector(2, [0.0, 0.0], "where depth holds", unit="m", convert=tuple),
+        "slope_deg": number(0.0, "slope", unit="deg", ge=0.0, lt=90.0),
+        "downhill_heading_deg": number(0.0, "direction of increasing depth, clockwise from north", unit="deg"),
+    }, doc="seabed, type = \"plane\""),
 }
-_REQUIRED = {"synthetic": set(), "file": {"path", "spacing"}, "plane": {"depth"}}
-
-
-def _num(d, key, source, default=None, positive=False, nonnegative=False, integer=False):
-    if key not in d:
-        return default
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise InputError(f"must be a number, got {v!r}", source, f"seabed.{key}")
-    if integer and not isinstance(v, int):
-        raise InputError(f"must be an integer, got {v!r}", source, f"seabed.{key}")
-    if not math.isfinite(v):
-        raise InputError("must be finite", source, f"seabed.{key}")
-    if positive and v <= 0:
-        raise InputError(f"must be positive, got {v}", source, f"seabed.{key}")
-    if nonnegative and v < 0:
-        raise InputError(f"must not be negative, got {v}", source, f"seabed.{key}")
-    return v
-
-
-def _pair(d, key, source, default=None, increasing=False, positive=False):
-    if key not in d:
-        return default
-    v = d[key]
-    ok = isinstance(v, (list, tuple)) and len(v) == 2 and all(
-        not isinstance(e, bool) and isinstance(e, (int, float)) and math.isfinite(e) for e in v
-    )
-    if not ok:
-        raise InputError(f"must be a list of 2 finite numbers, got {v!r}", source, f"seabed.{key}")
-    if increasing and not v[1] > v[0]:
-        raise InputError(f"must be [min, max] with max > min, got {v!r}", source, f"seabed.{key}")
-    if positive and not (v[0] > 0 and v[1] > 0):
-        raise InputError(f"must be positive, got {v!r}", source, f"seabed.{key}")
-    return (float(v[0]), float(v[1]))
+"""The ``[seabed]`` table, one declaration per ``type``."""
 
 
 def survey_extent(survey, margin: float) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -715,67 +721,16 @@ class SeabedConfig:
         src = str(source)
         if not isinstance(d, Mapping):
             raise InputError("must be a table", src, "seabed")
-        kind = d.get("type", "synthetic")
-        if kind not in SEABED_TYPES:
-            raise InputError(f"must be one of {', '.join(SEABED_TYPES)}, got {kind!r}", src, "seabed.type")
-        allowed = _KEYS[kind]
-        for k in d:
-            if k not in allowed:
-                raise InputError(
-                    f"unknown key for type {kind!r} (allowed: {', '.join(sorted(allowed))})", src, f"seabed.{k}"
-                )
-        for k in sorted(_REQUIRED[kind]):
-            if k not in d:
-                raise InputError(f"missing key (required for type {kind!r})", src, f"seabed.{k}")
-        out: dict = {"type": kind, "source": src}
-        if kind in ("synthetic", "plane"):
-            out["x_range"] = _pair(d, "x_range", src, increasing=True)
-            out["y_range"] = _pair(d, "y_range", src, increasing=True)
-            out["margin"] = float(_num(d, "margin", src, 20.0, nonnegative=True))
-            sp = float(_num(d, "spacing", src, 1.0, positive=True))
-            out["spacing"] = (sp, sp)
-        if kind == "synthetic":
-            out["mean_depth"] = float(_num(d, "mean_depth", src, 30.0, positive=True))
-            msd = float(_num(d, "max_slope_deg", src, 15.0, nonnegative=True))
-            if msd >= 90:
-                raise InputError(f"must be below 90 degrees, got {msd}", src, "seabed.max_slope_deg")
-            out["max_slope_deg"] = msd
-            out["seed"] = _num(d, "seed", src, None, nonnegative=True, integer=True)
-            pf = float(_num(d, "plane_fraction", src, 0.5, nonnegative=True))
-            if pf > 1:
-                raise InputError(f"must be in [0, 1], got {pf}", src, "seabed.plane_fraction")
-            out["plane_fraction"] = pf
-            out["n_undulations"] = int(_num(d, "n_undulations", src, 6, nonnegative=True, integer=True))
-            out["wavelength_min"] = float(_num(d, "wavelength_min", src, 15.0, positive=True))
-            out["wavelength_max"] = float(_num(d, "wavelength_max", src, 60.0, positive=True))
-            if out["wavelength_max"] < out["wavelength_min"]:
-                raise InputError("must not be below wavelength_min", src, "seabed.wavelength_max")
-        elif kind == "file":
-            p = d["path"]
-            if not isinstance(p, str) or not p.strip():
-                raise InputError(f"must be a file name, got {p!r}", src, "seabed.path")
-            path = Path(p)
-            if not path.is_absolute():
-                if base_dir is not None:
-                    path = Path(base_dir) / path
-                elif Path(src).is_file():
-                    path = Path(src).parent / path
-            out["path"] = str(path)
-            sp = d["spacing"]
-            if isinstance(sp, (list, tuple)):
-                out["spacing"] = _pair(d, "spacing", src, positive=True)
-            else:
-                v = float(_num(d, "spacing", src, positive=True))
-                out["spacing"] = (v, v)
-            out["origin"] = _pair(d, "origin", src, (0.0, 0.0))
-        else:
-            out["depth"] = float(_num(d, "depth", src))
-            out["point"] = _pair(d, "point", src, (0.0, 0.0))
-            sd = float(_num(d, "slope_deg", src, 0.0, nonnegative=True))
-            if sd >= 90:
-                raise InputError(f"must be below 90 degrees, got {sd}", src, "seabed.slope_deg")
-            out["slope_deg"] = sd
-            out["downhill_heading_deg"] = float(_num(d, "downhill_heading_deg", src, 0.0))
+        kind = SEABED_SCHEMAS["synthetic"].fields["type"].check(d.get("type", "synthetic"), src, "seabed.type")
+        if base_dir is None:
+            base_dir = Path(src).parent if Path(src).is_file() else Path.cwd()
+        out = {**SEABED_SCHEMAS[kind].parse(d, src, base_dir=base_dir), "source": src}
+        for key in ("x_range", "y_range"):
+            r = out.get(key)
+            if r is not None and not r[1] > r[0]:
+                raise InputError(f"must be [min, max] with max > min, got {list(r)!r}", src, f"seabed.{key}")
+        if kind == "synthetic" and out["wavelength_max"] < out["wavelength_min"]:
+            raise InputError("must not be below wavelength_min", src, "seabed.wavelength_max")
         cfg = cls(**out)
         cfg = cfg if survey is None else cfg.resolved(survey)
         cfg.check_size()
@@ -800,34 +755,7 @@ class SeabedConfig:
 
     def to_dict(self) -> dict:
         """The table with every default filled in (for the resolved scenario file)."""
-        out: dict = {"type": self.type}
-        if self.type in ("synthetic", "plane"):
-            if self.x_range is not None:
-                out["x_range"] = list(self.x_range)
-            if self.y_range is not None:
-                out["y_range"] = list(self.y_range)
-            out.update(margin=self.margin, spacing=self.spacing[0])
-        if self.type == "synthetic":
-            out.update(
-                mean_depth=self.mean_depth,
-                max_slope_deg=self.max_slope_deg,
-                plane_fraction=self.plane_fraction,
-                n_undulations=self.n_undulations,
-                wavelength_min=self.wavelength_min,
-                wavelength_max=self.wavelength_max,
-            )
-            if self.seed is not None:
-                out["seed"] = self.seed
-        elif self.type == "file":
-            out.update(path=self.path, spacing=list(self.spacing), origin=list(self.origin))
-        else:
-            out.update(
-                depth=self.depth,
-                point=list(self.point),
-                slope_deg=self.slope_deg,
-                downhill_heading_deg=self.downhill_heading_deg,
-            )
-        return out
+        return SEABED_SCHEMAS[self.type].dump(self)
 
     def build(self, seed=None, survey=None) -> Seabed:
         """Make the :class:`Seabed`.

@@ -675,7 +675,7 @@ def _run_python(s: Scenario, progress: bool, native: bool) -> RunResult:
                     floor_fault = bool(bottom.altitude_est < floor)
                 status["altitude_floor"] = floor_fault
             if nav.observer is not None:
-                status["observer"] = bool(nav.observer.info.get("rejected", 0))
+                status["observer"] = nav.observer.gated
             ref = None
             if supervisor.mode == MODES["mission"]:
                 ref = guidance.step(t, dt, x_ctrl[:6], x_ctrl[6:], z_ref=z_ref)
@@ -1034,4 +1034,7 @@ def run_sampled(scenario_path, overrides: dict, seed: int) -> dict:
     over.setdefault("scenario", {})
     over["scenario"] = dict(over["scenario"], seed=int(seed))
     res = run(load_scenario(scenario_path, overrides=over), progress=False)
-    return res.metrics
+    # one row of results.csv: scalars only; the events list becomes a count (the reasons are kept)
+    m = {k: v for k, v in res.metrics.items() if k != "events"}
+    m["supervisor_events"] = len(res.metrics.get("events", ()))
+    return m

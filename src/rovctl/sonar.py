@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -30,7 +30,6 @@ from .errors import InputError
 __all__ = [
     "rotation_matrix",
     "SonarArray",
-    "SonarConfig",
     "SeabedEstimate",
     "estimate_seabed",
     "BottomFollower",
@@ -183,58 +182,6 @@ class SonarArray:
     def estimate(self, eta, ranges, prior: "SeabedEstimate | None" = None) -> "SeabedEstimate":
         """:func:`estimate_seabed` with this array's geometry and residual threshold."""
         return estimate_seabed(eta, ranges, self, threshold=self.residual_threshold, prior=prior)
-
-
-@dataclass(frozen=True)
-class SonarConfig:
-    """The ``[sonar]`` table of a scenario: ``noise_std`` (m, 0), ``dropout_probability`` (0),
-    ``outlier_probability`` (0), ``residual_threshold`` (m; default 4·noise_std + 0.05)."""
-
-    noise_std: float = 0.0
-    dropout_probability: float = 0.0
-    outlier_probability: float = 0.0
-    residual_threshold: float | None = None
-
-    @classmethod
-    def from_dict(cls, d: Mapping, source="<dict>") -> "SonarConfig":
-        """Validate a ``[sonar]`` table; InputError naming ``sonar.<key>`` on a bad or unknown key."""
-        src = str(source)
-        if not isinstance(d, Mapping):
-            raise InputError("must be a table", src, "sonar")
-        allowed = ("noise_std", "dropout_probability", "outlier_probability", "residual_threshold")
-        out = {}
-        for k, v in d.items():
-            if k not in allowed:
-                raise InputError(f"unknown key (allowed: {', '.join(allowed)})", src, f"sonar.{k}")
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise InputError(f"must be a non-negative number, got {v!r}", src, f"sonar.{k}")
-            if k.endswith("probability") and v > 1:
-                raise InputError(f"must be in [0, 1], got {v}", src, f"sonar.{k}")
-            out[k] = float(v)
-        return cls(**out)
-
-    def to_dict(self) -> dict:
-        """The table with every default filled in."""
-        out = {
-            "noise_std": self.noise_std,
-            "dropout_probability": self.dropout_probability,
-            "outlier_probability": self.outlier_probability,
-        }
-        out["residual_threshold"] = (
-            4.0 * self.noise_std + 0.05 if self.residual_threshold is None else self.residual_threshold
-        )
-        return out
-
-    def build(self, sonars: Sequence, rng: np.random.Generator) -> SonarArray:
-        """The :class:`SonarArray` for the vessel's beams, drawing from ``rng``."""
-        return SonarArray(
-            sonars,
-            self.noise_std,
-            self.dropout_probability,
-            rng,
-            outlier_probability=self.outlier_probability,
-            residual_threshold=self.residual_threshold,
-        )
 
 
 @dataclass(frozen=True)

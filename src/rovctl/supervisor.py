@@ -50,15 +50,39 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import Table
+from .config import Schema, boolean, number
 from .guidance import FirstOrderReference, Reference, hold_reference
 
-__all__ = ["SupervisorConfig", "Supervisor", "MODES", "CONDITIONS", "needed_dofs_actuated"]
+__all__ = ["SUPERVISOR", "SupervisorConfig", "Supervisor", "MODES", "CONDITIONS", "needed_dofs_actuated"]
 
 #: the ``mode`` column of timeseries.csv
 MODES = {"mission": 0, "safe": 1, "aborted": 2}
 #: the conditions, in the order their reasons are reported
 CONDITIONS = ("actuation", "altitude_floor", "altitude_lost", "observer", "solver")
+
+
+#: the ``[supervisor]`` table; defaults and their reasons in :class:`SupervisorConfig`
+SUPERVISOR = Schema("supervisor", {
+    "enabled": boolean(True, "supervise; off, faults are only logged and the mission flies on"),
+    "altitude_timeout": number(2.0, "no valid seabed estimate for this long: safe state", unit="s", ge=0.0, le=1e6),
+    "min_altitude": number(1.0, "floor on the estimated altitude: safe state at once", unit="m", ge=0.0, le=1e4),
+    "floor_hysteresis": number(0.5, "the floor condition clears this far above min_altitude", unit="m", ge=0.0,
+                               le=1e4),
+    "observer_timeout": number(10.0, "observer gating its measurements for this long: safe state", unit="s",
+                               ge=0.0, le=1e6),
+    "solver_timeout": number(2.0, "NMPC solves failing for this long: safe state", unit="s", ge=0.0, le=1e6),
+    "safe_altitude": number(5.0, "safe state: this high above the last valid seabed estimate", unit="m", gt=0.0,
+                            le=1e4),
+    "climb_without_seabed": number(5.0, "safe state with no seabed ever seen: climb this far", unit="m", gt=0.0,
+                                   le=1e4),
+    "min_depth": number(0.5, "the safe state never climbs above this depth", unit="m", ge=0.0, le=1e5),
+    "climb_time_constant": number(10.0, "first-order depth filter of the climb", unit="s", gt=0.0, le=1e5),
+    "resume_time": number(2.0, "every condition clear for this long: the mission resumes", unit="s", ge=0.0,
+                          le=1e6),
+    "abort_timeout": number(60.0, "one safe episode longer than this aborts the mission", unit="s", ge=0.0,
+                            le=1e7),
+    "coverage_target": number(0.98, "a survey imaging less of its rectangle is not complete", ge=0.0, le=1.0),
+}, doc="fault supervision: the safe state, its triggers and the mission's verdict")
 
 
 @dataclass(frozen=True)
@@ -111,31 +135,13 @@ class SupervisorConfig:
     coverage_target: float = 0.98
 
     @classmethod
-    def from_table(cls, t: Table) -> "SupervisorConfig":
-        d = cls()
-        cfg = cls(
-            enabled=t.boolean("enabled", d.enabled),
-            altitude_timeout=t.number("altitude_timeout", d.altitude_timeout, min=0.0, max=1e6),
-            min_altitude=t.number("min_altitude", d.min_altitude, min=0.0, max=1e4),
-            floor_hysteresis=t.number("floor_hysteresis", d.floor_hysteresis, min=0.0, max=1e4),
-            observer_timeout=t.number("observer_timeout", d.observer_timeout, min=0.0, max=1e6),
-            solver_timeout=t.number("solver_timeout", d.solver_timeout, min=0.0, max=1e6),
-            safe_altitude=t.number("safe_altitude", d.safe_altitude, positive=True, max=1e4),
-            climb_without_seabed=t.number("climb_without_seabed", d.climb_without_seabed, positive=True, max=1e4),
-            min_depth=t.number("min_depth", d.min_depth, min=0.0, max=1e5),
-            climb_time_constant=t.number("climb_time_constant", d.climb_time_constant, positive=True, max=1e5),
-            resume_time=t.number("resume_time", d.resume_time, min=0.0, max=1e6),
-            abort_timeout=t.number("abort_timeout", d.abort_timeout, min=0.0, max=1e7),
-            coverage_target=t.number("coverage_target", d.coverage_target, min=0.0, max=1.0),
-        )
-        t.finish()
-        return cfg
+    def from_dict(cls, d, source="<dict>") -> "SupervisorConfig":
+        """Validate a ``[supervisor]`` table (:data:`SUPERVISOR`)."""
+        return cls(**SUPERVISOR.parse(d, source))
 
     def to_dict(self) -> dict:
         """The ``[supervisor]`` table with every default filled in."""
-        import dataclasses
-
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return SUPERVISOR.dump(self)
 
 
 def needed_dofs_actuated(T, failed_mask, needs_sway: bool) -> tuple[bool, list[str]]:

@@ -16,16 +16,18 @@ alternate direction.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Mapping
 
 import numpy as np
 
+from .config import REQUIRED, Schema, number, vector
 from .errors import InputError
 from .sonar import rotation_matrix
 
-__all__ = ["SurveyLine", "lawnmower_lines", "swath_width", "line_spacing", "SurveyConfig", "CoverageRaster"]
+__all__ = ["SURVEY", "SurveyLine", "lawnmower_lines", "swath_width", "line_spacing", "SurveyConfig", "CoverageRaster"]
 
 
 def _wrap(angle: float) -> float:
@@ -155,18 +157,21 @@ def lawnmower_lines(
 
 
 # ------------------------------------------------------------------------------------ config
-_SURVEY_KEYS = {
-    "corner": True,
-    "size": True,
-    "heading_deg": True,
-    "altitude": True,
-    "side_overlap": True,
-    "speed": True,
-    "run_in": False,
-    "coverage_resolution": False,
-    "max_imaging_height": False,
-    "fov_across_deg": False,
-}
+SURVEY = Schema("survey", {
+    "corner": vector(2, REQUIRED, "[north, east] of the rectangle's corner", unit="m", convert=tuple),
+    "size": vector(2, REQUIRED, "[length, width]: along-track length × width", unit="m", gt=0.0, convert=tuple),
+    "heading_deg": number(REQUIRED, "survey heading, clockwise from north", unit="deg"),
+    "altitude": number(REQUIRED, "altitude setpoint", unit="m", gt=0.0),
+    "side_overlap": number(REQUIRED, "side overlap of neighbouring swaths", ge=0.0, lt=1.0),
+    "speed": number(REQUIRED, "along-line speed", unit="m/s", gt=0.0),
+    "run_in": number(2.0, "straight run-in before each line", unit="m", ge=0.0),
+    "coverage_resolution": number(0.1, "coverage raster cell", unit="m", gt=0.0),
+    "max_imaging_height": number(math.inf, "largest camera height above the seabed at which a frame counts",
+                                 unit="m", gt=0.0, allow_inf=True),
+    "fov_across_deg": number(None, "across-track field of view for line planning (default: the camera's)",
+                             unit="deg", gt=0.0, lt=180.0),
+}, doc="lawn-mower survey and camera coverage")
+"""The ``[survey]`` table, declared once."""
 
 
 @dataclass(frozen=True)
@@ -194,76 +199,26 @@ class SurveyConfig:
     fov_across: float | None = None
     source: str = "<dict>"
 
+    heading_deg: float | None = None
+    fov_across_deg: float | None = None
+
     @classmethod
     def from_dict(cls, d: Mapping, source="<dict>") -> "SurveyConfig":
-        """Validate a ``[survey]`` table; InputError naming ``survey.<key>`` on any problem."""
-        src = str(source)
-        if not isinstance(d, Mapping):
-            raise InputError("must be a table", src, "survey")
-        for k in d:
-            if k not in _SURVEY_KEYS:
-                raise InputError(f"unknown key (allowed: {', '.join(_SURVEY_KEYS)})", src, f"survey.{k}")
-        for k, required in _SURVEY_KEYS.items():
-            if required and k not in d:
-                raise InputError("missing key", src, f"survey.{k}")
-
-        def num(key, default=None, lo=None, lo_open=True, hi=None, hi_open=True, allow_inf=False):
-            if key not in d:
-                return default
-            v = d[key]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
-                raise InputError(f"must be a number, got {v!r}", src, f"survey.{key}")
-            if not math.isfinite(v) and not (allow_inf and v > 0):
-                raise InputError(f"must be a finite number, got {v!r}", src, f"survey.{key}")
-            if lo is not None and (v <= lo if lo_open else v < lo):
-                raise InputError(f"must be {'>' if lo_open else '≥'} {lo}, got {v}", src, f"survey.{key}")
-            if hi is not None and (v >= hi if hi_open else v > hi):
-                raise InputError(f"must be {'<' if hi_open else '≤'} {hi}, got {v}", src, f"survey.{key}")
-            return float(v)
-
-        def pair(key, positive=False):
-            v = d[key]
-            if not (
-                isinstance(v, (list, tuple))
-                and len(v) == 2
-                and all(not isinstance(e, bool) and isinstance(e, (int, float)) and math.isfinite(e) for e in v)
-            ):
-                raise InputError(f"must be a list of 2 finite numbers, got {v!r}", src, f"survey.{key}")
-            if positive and not (v[0] > 0 and v[1] > 0):
-                raise InputError(f"must be positive, got {v!r}", src, f"survey.{key}")
-            return (float(v[0]), float(v[1]))
-
-        fov = num("fov_across_deg", None, lo=0.0, hi=180.0)
-        return cls(
-            corner=pair("corner"),
-            size=pair("size", positive=True),
-            heading=math.radians(num("heading_deg")),
-            altitude=num("altitude", lo=0.0),
-            side_overlap=num("side_overlap", lo=0.0, lo_open=False, hi=1.0),
-            speed=num("speed", lo=0.0),
-            run_in=num("run_in", 2.0, lo=0.0, lo_open=False),
-            coverage_resolution=num("coverage_resolution", 0.1, lo=0.0),
-            max_imaging_height=num("max_imaging_height", math.inf, lo=0.0, allow_inf=True),
-            fov_across=None if fov is None else math.radians(fov),
-            source=src,
-        )
+        """Validate a ``[survey]`` table (:data:`SURVEY`); InputError naming ``survey.<key>`` on any problem."""
+        v = SURVEY.parse(d, str(source))
+        fov = v["fov_across_deg"]
+        # the degrees are kept as given, so the resolved scenario writes back exactly what was read
+        return cls(heading=math.radians(v["heading_deg"]), fov_across=None if fov is None else math.radians(fov),
+                   source=str(source), **{k: x for k, x in v.items()})
 
     def to_dict(self) -> dict:
         """The table with every default filled in (``fov_across_deg`` only if set)."""
-        out = {
-            "corner": list(self.corner),
-            "size": list(self.size),
-            "heading_deg": math.degrees(self.heading),
-            "altitude": self.altitude,
-            "side_overlap": self.side_overlap,
-            "speed": self.speed,
-            "run_in": self.run_in,
-            "coverage_resolution": self.coverage_resolution,
-            "max_imaging_height": self.max_imaging_height,
-        }
-        if self.fov_across is not None:
-            out["fov_across_deg"] = math.degrees(self.fov_across)
-        return out
+        d = dataclasses.asdict(self)
+        if self.heading_deg is None:  # built from radians in code
+            d["heading_deg"] = math.degrees(self.heading)
+        if self.fov_across_deg is None and self.fov_across is not None:
+            d["fov_across_deg"] = math.degrees(self.fov_across)
+        return SURVEY.dump(d)
 
     def lines(self, camera=None) -> list[SurveyLine]:
         """The survey's lawn-mower lines, planned with ``fov_across`` or the camera's.

@@ -44,11 +44,13 @@ from typing import Mapping
 import casadi as ca
 import numpy as np
 
+from .config import Field, Schema, boolean, integer, number, vector
 from .errors import InputError, ModelError
 from .model import rotation_matrix
 from .params import VesselParameters
 
 __all__ = [
+    "UMBILICAL",
     "UmbilicalConfig",
     "MoorDynUmbilical",
     "SpringUmbilical",
@@ -64,30 +66,43 @@ __all__ = [
 NED_TO_MOORDYN = np.diag([1.0, -1.0, -1.0])
 NED_TO_MOORDYN.setflags(write=False)
 
-_KEYS = {
-    "attachment": "attachment point on the ROV, body frame, m (3)",
-    "top": "upper end of the tether (ship's sheave / TMS), NED, m (3)",
-    "length": "unstretched length, m",
-    "diameter": "volume-equivalent diameter, m",
-    "mass_per_length": "mass per unit length in air, kg/m",
-    "density": "material density, kg/m³ (instead of mass_per_length)",
-    "EA": "axial stiffness, N",
-    "damping_ratio": "internal axial damping, fraction of critical",
-    "cd_normal": "normal drag coefficient (frontal area d·l)",
-    "cd_axial": "axial drag coefficient (surface area π·d·l)",
-    "ca_normal": "normal added-mass coefficient",
-    "ca_axial": "axial added-mass coefficient",
-    "segments": "number of segments",
-    "time_step": "MoorDyn internal time step, s",
-    "water_depth": "water depth for seabed contact, m",
-    "water_density": "kg/m³",
-    "gravity": "m/s²",
-    "relative_current": "apply the current to the line's drag (true/false)",
-    "settle_time": "time the line is integrated with the ROV held at η₀ before t = 0, s",
-    "time_scheme": "MoorDyn integrator name (RK2, RK4, ...)",
-    "ic_threshold": "MoorDyn's threshIC: relative convergence of the static initial shape",
-    "ic_max_time": "MoorDyn's TmaxIC: longest initial-condition solve, s",
-}
+def _time_scheme(v, source, key) -> str:
+    if not isinstance(v, str) or not v.isalnum():
+        raise InputError(f"must be a MoorDyn time scheme name, got {v!r}", source, key)
+    return v
+
+
+def _ro(a) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+UMBILICAL = Schema("umbilical", {
+    "attachment": vector(3, [0.0, 0.0, -0.4], "attachment point on the ROV, body frame", unit="m", convert=_ro),
+    "top": vector(3, [0.0, 0.0, 0.0], "upper (ship) end, NED, held fixed", unit="m", convert=_ro),
+    "length": number(150.0, "unstretched length", unit="m", gt=0.0),
+    "diameter": number(0.025, "volume-equivalent diameter", unit="m", gt=0.0),
+    "mass_per_length": number(0.6, "mass per length in air (or give density)", unit="kg/m", gt=0.0),
+    "density": number(None, "material density instead of mass_per_length", unit="kg/m³", gt=0.0),
+    "EA": number(1.0e6, "axial stiffness", unit="N", gt=0.0),
+    "damping_ratio": number(0.8, "internal axial damping, fraction of critical", ge=0.0),
+    "cd_normal": number(1.2, "normal drag coefficient", ge=0.0),
+    "cd_axial": number(0.008, "axial drag coefficient", ge=0.0),
+    "ca_normal": number(1.0, "normal added-mass coefficient", ge=0.0),
+    "ca_axial": number(0.0, "axial added-mass coefficient", ge=0.0),
+    "segments": integer(40, "lumped-mass segments", ge=1),
+    "time_step": number(1e-3, "MoorDyn internal step", unit="s", gt=0.0),
+    "water_depth": number(1000.0, "depth of a flat seabed", unit="m", gt=0.0),
+    "water_density": number(1025.0, "sea water density", unit="kg/m³", gt=0.0),
+    "gravity": number(9.81, "gravity", unit="m/s²", gt=0.0),
+    "relative_current": boolean(True, "apply the NED current to the line's drag"),
+    "settle_time": number(300.0, "line integrated with the ROV held at η₀ before the start", unit="s", ge=0.0),
+    "time_scheme": Field("any", "RK2", "MoorDyn integrator", parser=_time_scheme, text="MoorDyn scheme name"),
+    "ic_threshold": number(1e-3, "MoorDyn threshIC of the static initial shape", gt=0.0),
+    "ic_max_time": number(120.0, "MoorDyn TmaxIC", unit="s", gt=0.0),
+}, doc="the MoorDyn tether")
+"""The ``[umbilical]`` table, declared once."""
 
 
 @dataclass(frozen=True)
@@ -192,78 +207,22 @@ class UmbilicalConfig:
             An unknown key, both or neither-valid ``mass_per_length``/``density``, a non-positive
             length, diameter, EA, segment count or time step, a wrong vector shape.
         """
-        if not isinstance(d, Mapping):
-            raise InputError("must be a table", source, where)
-        for k in d:
-            if k not in _KEYS:
-                raise InputError(f"unknown key (allowed: {', '.join(_KEYS)})", source, f"{where}.{k}")
-
-        def num(key, default, positive=False, nonnegative=False):
-            v = d.get(key, default)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise InputError(f"must be a finite number, got {v!r}", source, f"{where}.{key}")
-            if positive and v <= 0:
-                raise InputError(f"must be positive, got {v}", source, f"{where}.{key}")
-            if nonnegative and v < 0:
-                raise InputError(f"must not be negative, got {v}", source, f"{where}.{key}")
-            return float(v)
-
-        def vec(key, default):
-            v = d.get(key, default)
-            try:
-                a = np.array(v, dtype=float)
-            except (TypeError, ValueError):
-                raise InputError("must be a list of 3 numbers", source, f"{where}.{key}") from None
-            if a.shape != (3,) or not np.all(np.isfinite(a)):
-                raise InputError("must be a list of 3 finite numbers", source, f"{where}.{key}")
-            a.setflags(write=False)
-            return a
-
-        diameter = num("diameter", 0.025, positive=True)
-        if "mass_per_length" in d and "density" in d:
+        if isinstance(d, Mapping) and "mass_per_length" in d and "density" in d:
             raise InputError("give mass_per_length or density, not both", source, where)
-        if "density" in d:
-            mass = num("density", 0.0, positive=True) * math.pi * diameter**2 / 4.0
-        else:
-            mass = num("mass_per_length", 0.6, positive=True)
-        segments = d.get("segments", 40)
-        if isinstance(segments, bool) or not isinstance(segments, int) or segments < 1:
-            raise InputError(f"must be a positive integer, got {segments!r}", source, f"{where}.segments")
-        rel = d.get("relative_current", True)
-        if not isinstance(rel, bool):
-            raise InputError(f"must be true or false, got {rel!r}", source, f"{where}.relative_current")
-        scheme = d.get("time_scheme", "RK2")
-        if not isinstance(scheme, str) or not scheme.isalnum():
-            raise InputError(f"must be a MoorDyn time scheme name, got {scheme!r}", source, f"{where}.time_scheme")
-        cfg = cls(
-            attachment=vec("attachment", [0.0, 0.0, -0.4]),
-            top=vec("top", [0.0, 0.0, 0.0]),
-            length=num("length", 150.0, positive=True),
-            diameter=diameter,
-            mass_per_length=mass,
-            EA=num("EA", 1.0e6, positive=True),
-            damping_ratio=num("damping_ratio", 0.8, nonnegative=True),
-            cd_normal=num("cd_normal", 1.2, nonnegative=True),
-            cd_axial=num("cd_axial", 0.008, nonnegative=True),
-            ca_normal=num("ca_normal", 1.0, nonnegative=True),
-            ca_axial=num("ca_axial", 0.0, nonnegative=True),
-            segments=segments,
-            time_step=num("time_step", 1e-3, positive=True),
-            water_depth=num("water_depth", 1000.0, positive=True),
-            water_density=num("water_density", 1025.0, positive=True),
-            gravity=num("gravity", 9.81, positive=True),
-            relative_current=rel,
-            settle_time=num("settle_time", 300.0, nonnegative=True),
-            time_scheme=scheme,
-            ic_threshold=num("ic_threshold", 1e-3, positive=True),
-            ic_max_time=num("ic_max_time", 120.0, positive=True),
-            source=str(source),
-        )
+        v = UMBILICAL.parse(d, source, where)
+        density = v.pop("density")
+        if density is not None:
+            v["mass_per_length"] = density * math.pi * v["diameter"] ** 2 / 4.0
+        cfg = cls(**v, source=str(source))
         if cfg.top[2] < 0:
             raise InputError("the top point must not be above the surface (NED z ≥ 0)", source, f"{where}.top")
         if cfg.top[2] > cfg.water_depth:
             raise InputError("the top point is below the seabed (water_depth)", source, f"{where}.top")
         return cfg
+
+    def to_dict(self) -> dict:
+        """The ``[umbilical]`` table with every default filled in (``mass_per_length``, not ``density``)."""
+        return UMBILICAL.dump(self)
 
 
 def write_moordyn_input(cfg: UmbilicalConfig, path, attach_ned, fixed_bottom: bool = False) -> Path:

@@ -27,7 +27,9 @@ def register(sub) -> None:
         help="Monte Carlo campaign over parameter errors, currents, sensors, faults and controllers",
         description="Run every run of CAMPAIGN.toml that DIR/results.csv does not hold yet (so a killed campaign "
         "resumes with the same command), on a Dask LocalCluster of N single-threaded worker processes or an "
-        "existing Dask cluster; write DIR/results.csv (one row per run), DIR/summary.json and plots.",
+        "existing Dask cluster; write DIR/results.csv (one row per run), DIR/summary.json and plots. DIR/campaign.json "
+        "records the SHA-256 of every file the runs read: resumed over a changed file, the campaign stops before "
+        "anything runs.",
     )
     p.add_argument("campaign", type=Path, help="campaign file (campaigns/*.toml)")
     p.add_argument("--out", required=True, type=Path, help="output folder (results.csv, summary.json, *.png)")

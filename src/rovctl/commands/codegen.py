@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 from pathlib import Path
 
 from .. import load_model
 from ..codegen import check_code_name, write_model_code
+from ..errors import InputError
 from ..io import check_output_dir
 
 
@@ -28,6 +31,10 @@ def run(args) -> int:
     check_output_dir(args.out, "--out")  # before any work
     if args.name is not None:
         check_code_name(args.name, key="--name")
+    if args.compile:
+        compiler = os.environ.get("CC", "gcc")
+        if shutil.which(compiler) is None:
+            raise InputError(f"C compiler {compiler!r} not found (install gcc or set CC)", key="--compile")
     model = load_model(args.model, args.form)
     out = write_model_code(model, args.out, name=args.name, compile_check=args.compile)
     for k, v in out.items():

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import InputError
+from ..io import check_input_file
 from .run import add_run_arguments, run as run_scenario
 
 
@@ -22,6 +23,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    if not args.scenario.is_file():
+    if not args.scenario.exists():
         raise InputError("survey scenario not found (run from the rovctl folder or name the file)", args.scenario)
+    check_input_file(args.scenario)  # a folder, a device: said as such
     return run_scenario(args)

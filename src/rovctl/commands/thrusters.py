@@ -9,6 +9,8 @@ import numpy as np
 
 from .. import load_model
 from ..controllability import (
+    STEADY_ATTACHMENT_LIMIT,
+    STEADY_FORCE_LIMIT,
     actuation,
     pbh_ranks,
     roll_pitch_modes,
@@ -58,11 +60,10 @@ def parse_vector(text: str, n: int, what: str, limit: float | None = None, unit:
     return v
 
 
-#: sane magnitudes: a tether pull of 10⁵ N (ten tonnes) is already far beyond any ROV umbilical's
-#: breaking load, and an attachment point 100 m from the body origin is not on the vehicle; larger
-#: values overflow the roll/pitch equilibrium solve (10³⁰⁸ N made it raise inside scipy)
-CABLE_FORCE_LIMIT = 1.0e5
-ATTACHMENT_LIMIT = 100.0
+#: sane magnitudes (see rovctl.controllability): larger values overflowed the roll/pitch
+#: equilibrium solve (10³⁰⁸ N made it raise inside scipy)
+CABLE_FORCE_LIMIT = STEADY_FORCE_LIMIT
+ATTACHMENT_LIMIT = STEADY_ATTACHMENT_LIMIT
 
 
 def report(model, cable_force, attachment=None) -> dict:
