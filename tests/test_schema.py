@@ -264,3 +264,24 @@ def test_input_files_lists_every_file_read(tmp_path):
     assert all(Path(f).is_absolute() for f in s.input_files)
     # the same scenario flown by another controller reads the same files ([controller.nmpc] is still given)
     assert s.with_controller("mrac").input_files == s.input_files
+
+
+# --------------------------------------------------------------------------------------------
+# campaigns check a dimension's values against the scenario key it sets (one declaration)
+
+
+@pytest.mark.parametrize("dims, key, text", [
+    ({"controller": {"each": ["mrac", "pid"]}}, "dimensions.controller.each", "one of mrac, nmpc"),
+    ({"sonar_dropout_probability": 1.5}, "dimensions.sonar_dropout_probability", "[0, 1]"),
+    ({"parameter_error": {"min": 0.0, "max": 0.99}}, "dimensions.parameter_error.max", "[0, 0.95]"),
+])
+def test_campaign_dimension_values_use_the_scenario_schema(tmp_path, dims, key, text):
+    from rovctl.campaign import parse_campaign
+    from rovctl.scenario import scenario_field
+
+    data = {"campaign": {"scenario": str(ROOT / "scenarios" / "survey.toml"), "runs": 2, "seed": 1},
+            "dimensions": dims}
+    with pytest.raises(InputError) as e:
+        parse_campaign(data, tmp_path / "c.toml")
+    assert e.value.key == key and text in str(e.value)
+    assert scenario_field(("plant", "parameter_error")).max == 0.95  # the bound quoted above is the scenario's

@@ -785,7 +785,7 @@ def _supervision_metrics(metrics: dict, data, cols, supervisor: Supervisor, s: S
     mode = data[:, cols.index("mode")]
     metrics["safe_time_s"] = float(np.count_nonzero(mode == MODES["safe"]) * dt)
     metrics["aborted"] = supervisor.abort_reason is not None
-    metrics["abort_reason"] = supervisor.abort_reason
+    metrics["abort_reason"] = supervisor.abort_reason or ""  # "": not aborted (never a null in the figures)
     metrics["events"] = list(supervisor.events)
     reasons = []
     if supervisor.abort_reason is not None:
@@ -807,7 +807,7 @@ def _supervision_metrics(metrics: dict, data, cols, supervisor: Supervisor, s: S
         if low is not None and np.isfinite(low) and low < 0.0:
             reasons.append(f"hit the seabed (true altitude {low:.2f} m)")
     metrics["mission_complete"] = bool(metrics["mission_complete"] and not reasons)
-    metrics["incomplete_reason"] = "; ".join(reasons) if reasons else None
+    metrics["incomplete_reason"] = "; ".join(reasons)  # "": complete
 
 
 def _guidance(s: Scenario, ctrl_model: VesselModel, lines):
