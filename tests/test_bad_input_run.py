@@ -462,7 +462,8 @@ def test_huge_duration_bounded_or_refused(tmp_path, capsys):
 MATHTEXT = "scenario.name='bad $\\frac{$ x'"
 
 
-@pytest.mark.parametrize("command, src", [("run", THESIS), ("survey", SURVEY), ("compare", THESIS)])
+# ``survey`` draws every figure ``run`` draws and the survey's own; ``compare`` adds the overlays
+@pytest.mark.parametrize("command, src", [("survey", SURVEY), ("compare", THESIS)])
 def test_mathtext_name_plots(tmp_path, capsys, command, src):
     out = tmp_path / "out"
     extra = ["--controllers", "mrac"] if command == "compare" else []

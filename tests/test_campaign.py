@@ -260,7 +260,7 @@ def test_bad_campaign_file_exits_2_with_one_line(tmp_path, capsys, label, text, 
 def test_runs_zero_exits_2(tmp_path, capsys):
     path = _write_campaign(tmp_path, text="[campaign]\nscenario = 'scenario.toml'\nruns = 0\nseed = 1\n")
     assert main(["campaign", str(path), "--out", str(tmp_path / "o")]) == 2
-    assert "campaign.runs: must be a positive integer" in capsys.readouterr().err
+    assert "campaign.runs: must be at least 1, got 0" in capsys.readouterr().err
 
 
 def test_cli_runs_and_resumes_in_process(tmp_path, capsys, monkeypatch):

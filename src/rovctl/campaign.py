@@ -133,6 +133,7 @@ from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
 
+from .config import REQUIRED, Field, Schema, choice, integer, list_of, mapping, string
 from .errors import InputError
 from .io import atomic_write, check_input_file, check_output_dir, read_toml, write_json
 
@@ -178,9 +179,7 @@ _IN_FLIGHT_PER_THREAD = 2
 _META_FORMAT = 2
 _BASE_COLUMNS = ("run_id", "seed")
 _STATUS_COLUMNS = ("status", "error")
-_CAMPAIGN_KEYS = {"name": False, "scenario": True, "runs": True, "seed": True, "description": False, "timing_metrics": False}
 _DEFAULT_TIMING = ("wall_time_s", "real_time_factor", "solve_time_*")
-_SUMMARY_KEYS = {"criteria", "worst_metric", "worst_is", "n_worst"}
 _TOP_KEYS = {"campaign", "dimensions", "fixed", "summary"}
 
 
@@ -374,8 +373,58 @@ def _check_no_nan(value, src, key: str) -> None:
         raise InputError("must be a number, got nan", src, key)
 
 
+def _criterion(c, src, key):
+    """One success criterion: a boolean, or a table with ``min`` and/or ``max`` (finite numbers)."""
+    if isinstance(c, bool):
+        return c
+    if not isinstance(c, Mapping) or not c or any(k not in ("min", "max") for k in c):
+        raise InputError("must be true/false or a table with min and/or max", src, key)
+    for k, v in c.items():
+        if not _is_number(v):
+            raise InputError(f"must be a finite number, got {v!r}", src, f"{key}.{k}")
+    if "min" in c and "max" in c and c["min"] > c["max"]:
+        raise InputError(f"impossible range: min {c['min']} > max {c['max']}", src, key)
+    return dict(c)
+
+
+def _scenario_ref(v, src, key):
+    if not isinstance(v, str) or not v.strip() or "\x00" in v:
+        raise InputError("must be a path (relative to the campaign file)", src, key)
+    return v
+
+
+def _metric_name(v, src, key):
+    if not isinstance(v, str) or not v:
+        raise InputError("must be a metric name", src, key)
+    return v
+
+
+#: the ``[campaign]`` table
+CAMPAIGN_TABLE = Schema("campaign", {
+    "name": string(None, "shown in the plots and summary.json (default: the file's stem)"),
+    "description": string("", "one line about the study"),
+    "scenario": Field("any", REQUIRED, "the base scenario, relative to the campaign file", parser=_scenario_ref,
+                      text="path"),
+    "runs": integer(REQUIRED, "number of runs", ge=1, le=MAX_RUNS),
+    "seed": integer(REQUIRED, "base seed of every run's seed and sampled values", ge=0),
+    "timing_metrics": list_of(Field("any", REQUIRED, "", parser=_metric_name, text="string"), list(_DEFAULT_TIMING),
+                              "metrics that measure the machine, written to timings.csv (fnmatch patterns)"),
+}, doc="the campaign")
+
+#: the ``[summary]`` table
+SUMMARY_TABLE = Schema("summary", {
+    "criteria": mapping(Field("any", REQUIRED, "", parser=_criterion, text="true/false or {min, max}"), {},
+                        "success criteria: metric = true/false or {min = …, max = …}"),
+    "worst_metric": Field("any", None, "the metric the worst runs are ranked by", parser=_metric_name,
+                          text="string"),
+    "worst_is": choice(("high", "low"), "high", "which end of worst_metric is worst"),
+    "n_worst": integer(10, "how many worst runs summary.json lists", ge=1),
+}, doc="success criteria and the worst-run ranking")
+
+
 def parse_campaign(data: Mapping, source) -> Campaign:
-    """Validate a parsed campaign file.
+    """Validate a parsed campaign file (tables :data:`CAMPAIGN_TABLE`, ``[dimensions]``, ``[fixed]``,
+    :data:`SUMMARY_TABLE`).
 
     Raises
     ------
@@ -388,28 +437,11 @@ def parse_campaign(data: Mapping, source) -> Campaign:
     _check_table(data, src, "", _TOP_KEYS)
     if "campaign" not in data:
         raise InputError("missing section", src, "[campaign]")
-    camp = data["campaign"]
-    _check_table(camp, src, "campaign", _CAMPAIGN_KEYS)
-    for k, req in _CAMPAIGN_KEYS.items():
-        if req and k not in camp:
-            raise InputError("missing key", src, f"campaign.{k}")
+    camp = CAMPAIGN_TABLE.parse(data["campaign"], src)
     runs, seed = camp["runs"], camp["seed"]
-    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
-        raise InputError(f"must be a positive integer, got {runs!r}", src, "campaign.runs")
-    if runs > MAX_RUNS:
-        raise InputError(f"at most {MAX_RUNS} runs in one campaign, got {runs}; split the study into several "
-                         "campaigns (other seeds, other --out folders)", src, "campaign.runs")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise InputError(f"must be a non-negative integer, got {seed!r}", src, "campaign.seed")
-    if not isinstance(camp["scenario"], str) or not camp["scenario"].strip() or "\x00" in camp["scenario"]:
-        raise InputError("must be a path (relative to the campaign file)", src, "campaign.scenario")
     scenario = (src.parent / camp["scenario"]).resolve()
-    name = camp.get("name", src.stem)
-    if not isinstance(name, str):
-        raise InputError("must be a string", src, "campaign.name")
-    timing = camp.get("timing_metrics", list(_DEFAULT_TIMING))
-    if not isinstance(timing, list) or any(not isinstance(x, str) or not x for x in timing):
-        raise InputError("must be a list of metric names or patterns", src, "campaign.timing_metrics")
+    name = camp["name"] if camp["name"] is not None else src.stem
+    timing = camp["timing_metrics"]
 
     dims_raw = data.get("dimensions", {})
     _check_table(dims_raw, src, "dimensions", DIMENSIONS)
@@ -422,31 +454,9 @@ def parse_campaign(data: Mapping, source) -> Campaign:
         raise InputError("must be a table of overrides", src, "fixed")
     _check_no_nan(fixed, src, "fixed")
 
-    summ = data.get("summary", {})
-    _check_table(summ, src, "summary", _SUMMARY_KEYS)
-    criteria = summ.get("criteria", {})
-    if not isinstance(criteria, Mapping):
-        raise InputError("must be a table: metric = true/false or {min, max}", src, "summary.criteria")
-    for m, c in criteria.items():
-        key = f"summary.criteria.{m}"
-        if isinstance(c, bool):
-            continue
-        if not isinstance(c, Mapping) or not c or any(k not in ("min", "max") for k in c):
-            raise InputError("must be true/false or a table with min and/or max", src, key)
-        for k, v in c.items():
-            if not _is_number(v):
-                raise InputError(f"must be a finite number, got {v!r}", src, f"{key}.{k}")
-        if "min" in c and "max" in c and c["min"] > c["max"]:
-            raise InputError(f"impossible range: min {c['min']} > max {c['max']}", src, key)
-    worst_metric = summ.get("worst_metric")
-    if worst_metric is not None and (not isinstance(worst_metric, str) or not worst_metric):
-        raise InputError("must be a metric name", src, "summary.worst_metric")
-    worst_is = summ.get("worst_is", "high")
-    if worst_is not in ("high", "low"):
-        raise InputError(f"must be \"high\" or \"low\", got {worst_is!r}", src, "summary.worst_is")
-    n_worst = summ.get("n_worst", 10)
-    if isinstance(n_worst, bool) or not isinstance(n_worst, int) or n_worst < 1:
-        raise InputError(f"must be a positive integer, got {n_worst!r}", src, "summary.n_worst")
+    summ = SUMMARY_TABLE.parse(data.get("summary", {}), src)
+    criteria, worst_metric = summ["criteria"], summ["worst_metric"]
+    worst_is, n_worst = summ["worst_is"], summ["n_worst"]
     return Campaign(
         name=name,
         source=src,

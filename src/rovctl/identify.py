@@ -655,9 +655,9 @@ def vessel_document(path) -> dict:
     """The parsed vessel file with its ``extends`` chain resolved (the tables
     :func:`rovctl.params.load_vessel` validates), as the base of the identified ``model.toml``: an
     identified file in another folder cannot extend the original (``extends`` stays in its folder)."""
-    from .params import _read_vessel  # the resolver behind load_vessel; not public in rovctl.params yet
+    from .params import read_vessel_document
 
-    return _read_vessel(Path(path))
+    return read_vessel_document(path)
 
 
 def identified_vessel_document(document: Mapping, model, theta, source="<identified>") -> tuple[dict, list[str]]:

@@ -25,6 +25,7 @@ __all__ = [
     "VesselParameters",
     "load_vessel",
     "parse_vessel",
+    "read_vessel_document",
     "VESSEL",
     "DOF_NAMES",
     "ETA_NAMES",
@@ -346,6 +347,12 @@ def _validate_physics(p: VesselParameters, src) -> None:
         if np.any(v < 0):
             k = int(np.argmin(v))
             raise InputError(f"damping must not be negative (entry {k + 1} is {v[k]})", src, f"damping.{key}")
+
+
+def read_vessel_document(path) -> dict:
+    """A vessel file's tables as plain TOML data, its ``extends`` chain resolved (what
+    :func:`load_vessel` parses): a document that stands alone, e.g. to write beside results."""
+    return _read_vessel(Path(path))
 
 
 def _read_vessel(path: Path, _seen=(), _files: list | None = None) -> dict:

@@ -175,6 +175,7 @@ DOCS_END = "<!-- END GENERATED -->"
 def documented_schemas() -> tuple:
     """Every declared configuration table, in the order of docs/scenarios.md."""
     from .allocation import ALLOCATION
+    from .campaign import CAMPAIGN_TABLE, SUMMARY_TABLE
     from .environment import CURRENT
     from .excitation import EXCITATION
     from .guidance import GUIDANCE
@@ -188,7 +189,8 @@ def documented_schemas() -> tuple:
     from .umbilical import UMBILICAL
 
     return SCENARIO_SCHEMAS + (SUPERVISOR, MRAC_SCHEMA, ALLOCATION, GUIDANCE, EXCITATION, SURVEY,
-                               *SEABED_SCHEMAS.values(), OBSERVER, CURRENT, UMBILICAL, NMPC_SCHEMA, VESSEL)
+                               *SEABED_SCHEMAS.values(), OBSERVER, CURRENT, UMBILICAL, NMPC_SCHEMA, VESSEL,
+                               CAMPAIGN_TABLE, SUMMARY_TABLE)
 
 
 def schema_markdown() -> str:
