@@ -34,6 +34,8 @@ def test_no_metric_of_a_shipped_scenario_is_nan_or_null(path):
     s = load_scenario(path, overrides={"scenario": {"duration": 240.0}})
     res = run(s)
     assert list(_bad_values(res.metrics)) == []
+    # a run that did not do its job says why; one that did has nothing to say
+    assert res.metrics["mission_complete"] == (res.metrics["incomplete_reason"] == "")
     if s.is_survey:
         assert res.metrics["off_map_fraction"] == 0.0
         assert res.metrics["on_line_fraction"] > 0.0

@@ -792,9 +792,16 @@ def _supervision_metrics(metrics: dict, data, cols, supervisor: Supervisor, s: S
         reasons.append(f"aborted ({supervisor.abort_reason})")
     if metrics.get("diverged"):
         reasons.append("the plant diverged")
-    if metrics["waypoints_total"] and metrics["waypoints_reached"] < metrics["waypoints_total"]:
+    base = metrics["mission_complete"]
+    if s.excitation is not None:  # a manoeuvre without waypoints: done when flown to its end
+        base = metrics["duration_s"] >= s.duration - 1.5 * dt
+        if not base:
+            reasons.append(f"the manoeuvre ended at {metrics['duration_s']:.1f} s of {s.duration:g} s")
+    elif metrics["waypoints_total"] and metrics["waypoints_reached"] < metrics["waypoints_total"]:
         what = "lines" if s.is_survey else "waypoints"
         reasons.append(f"{metrics['waypoints_reached']}/{metrics['waypoints_total']} {what} flown")
+    elif not base:
+        reasons.append("no mission to complete (no waypoints or lines)")
     if s.is_survey:
         target = (s.supervisor or SupervisorConfig()).coverage_target
         cov = metrics.get("coverage_fraction")
@@ -806,7 +813,7 @@ def _supervision_metrics(metrics: dict, data, cols, supervisor: Supervisor, s: S
         low = metrics.get("min_altitude_all_m")
         if low is not None and np.isfinite(low) and low < 0.0:
             reasons.append(f"hit the seabed (true altitude {low:.2f} m)")
-    metrics["mission_complete"] = bool(metrics["mission_complete"] and not reasons)
+    metrics["mission_complete"] = bool(base and not reasons)
     metrics["incomplete_reason"] = "; ".join(reasons)  # "": complete
 
 

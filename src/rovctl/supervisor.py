@@ -202,6 +202,7 @@ class Supervisor:
         self._seabed_depth = math.nan  # the last valid seabed estimate under the vehicle, m
         self._permanent: dict[str, str] = {}
         self._last_t = 0.0
+        self._pending = False  # some condition's timer is running
 
     # ------------------------------------------------------------------ inputs
     def seabed_seen(self, depth: float) -> None:
@@ -229,17 +230,14 @@ class Supervisor:
         status : dict of str to bool
             Whether each condition's fault is present now (missing: absent).
         """
-        self._last_t = float(t)
-        status = dict(status)
-        for c in self._permanent:
-            status[c] = True
-        present = []
+        self._last_t = t
+        present = [c for c in CONDITIONS if c in self._permanent or status.get(c, False)]
+        if not present and self.mode == MODES["mission"] and not self._pending:
+            return ref  # the common sample: nothing wrong, nothing held
+        bad_for = self._bad_for
         for c in CONDITIONS:
-            if status.get(c, False):
-                self._bad_for[c] = 0.0 if self._bad_for[c] < 0 else self._bad_for[c] + dt
-                present.append(c)
-            else:
-                self._bad_for[c] = -1.0
+            bad_for[c] = (0.0 if bad_for[c] < 0 else bad_for[c] + dt) if c in present else -1.0
+        self._pending = bool(present)
         triggered = [c for c in present if self._bad_for[c] >= self.timeouts[c] - 1e-9]
         if not self.cfg.enabled:
             for c in triggered:
