@@ -234,12 +234,17 @@ def _plot_survey(out: Path, result, t, eta) -> list[Path]:
         cx, cy, covered = cov.cell_centres()
         ol = np.asarray(cov.outline())
         ax.plot(np.r_[ol[:, 1], ol[0, 1]], np.r_[ol[:, 0], ol[0, 0]], "k-", lw=1.2, label="survey rectangle")
-        ax.scatter(np.ravel(cy)[np.ravel(covered)], np.ravel(cx)[np.ravel(covered)], s=0.3, c="white", alpha=0.15,
-                   marker="s", linewidths=0, label="imaged")
-        missed = ~np.ravel(covered)
-        if missed.any():
-            ax.scatter(np.ravel(cy)[missed], np.ravel(cx)[missed], s=2, c="red", marker="s", linewidths=0,
-                       label="not imaged")
+        # the raster itself, cell by cell (a quadrilateral mesh: any survey heading): imaged cells
+        # veiled in white, cells not imaged in red, each with a legend entry of its own
+        from matplotlib.colors import ListedColormap
+        from matplotlib.patches import Patch
+
+        state = np.where(covered, 1.0, 0.0)
+        ax.pcolormesh(cy, cx, state, shading="nearest", cmap=ListedColormap([(0.85, 0.1, 0.1, 0.9), (1, 1, 1, 0.55)]),
+                      vmin=0.0, vmax=1.0, rasterized=True)
+        handles = [Patch(facecolor=(1, 1, 1, 0.55), edgecolor="0.4", label="imaged")]
+        if not covered.all():
+            handles.append(Patch(facecolor=(0.85, 0.1, 0.1, 0.9), label="not imaged"))
     for i, ln in enumerate(lines):
         a, b = np.asarray(ln.start), np.asarray(ln.end)
         ax.plot([a[1], b[1]], [a[0], b[0]], "w--", lw=0.8, label="survey lines" if i == 0 else None)
@@ -250,7 +255,8 @@ def _plot_survey(out: Path, result, t, eta) -> list[Path]:
     frac = result.metrics.get("coverage_fraction")
     frac_text = "n/a" if frac is None else f"{frac:.2%}"
     ax.set_title(f"{literal(result.scenario.name)}: path over the seabed, coverage {frac_text}")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(handles=ax.get_legend_handles_labels()[0] + (handles if cov is not None else []),
+              loc="upper right", fontsize=8)
     fig.tight_layout()
     _save(fig, out / "survey_map.png")
     written.append(out / "survey_map.png")
