@@ -476,7 +476,12 @@ def parse_campaign(data: Mapping, source) -> Campaign:
 def load_campaign(path) -> Campaign:
     """Read and validate a campaign file (see :func:`parse_campaign`)."""
     path = Path(path)
-    return parse_campaign(read_toml(path), path)
+    campaign = parse_campaign(read_toml(path), path)
+    try:  # the overrides of a run: a [fixed] value that a dimension would descend into
+        run_spec(campaign, 0)
+    except InputError as exc:
+        raise InputError(exc.reason, path, exc.key) from None
+    return campaign
 
 
 # --------------------------------------------------------------------------------------------
@@ -484,8 +489,11 @@ def load_campaign(path) -> Campaign:
 
 
 def _set_path(d: dict, path, value) -> None:
-    for k in path[:-1]:
+    for i, k in enumerate(path[:-1]):
         d = d.setdefault(k, {})
+        if not isinstance(d, dict):
+            raise InputError(f"is a value, but the dimension sets {'.'.join(path)} inside it", None,
+                             "fixed." + ".".join(path[:i + 1]))
     d[path[-1]] = value
 
 

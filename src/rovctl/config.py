@@ -209,7 +209,11 @@ class Field:
                 p = Path(base_dir if base_dir is not None else Path(str(src)).parent) / p
             p = p.absolute()
             if self.must_exist and not p.is_file():
-                raise InputError(f"file {v!r} not found" + ("" if p.exists() else f" ({p})"), src, key)
+                if p.is_dir():
+                    raise InputError(f"{v!r} is a folder, expected a file", src, key)
+                if p.exists():
+                    raise InputError(f"{v!r} is not a regular file", src, key)
+                raise InputError(f"file {v!r} not found ({p})", src, key)
             return str(p)
         if k == "table":
             return self.schema.parse(v, src, key, base_dir=base_dir)

@@ -427,6 +427,10 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
     t, tau_rows = log.t, log.tau
     n = t.size
     dt_med = float(np.median(np.diff(t)))
+    span = float(t[-1] - t[0])
+    if not (math.isfinite(window) and window <= span / 4):
+        raise InputError(f"the smoothing window {window:g} s must be at most a quarter of the log's {span:g} s",
+                         src, "--window")
     m = max(int(round(window / (2 * dt_med))), (polyorder + 2) // 2 + 1)
     n_points = 2 * m
     if n < 4 * n_points + 2:

@@ -40,11 +40,18 @@ __all__ = [
 ]
 
 
-def _nearest_existing(path: Path) -> Path:
-    """``path`` itself or its closest ancestor that exists."""
+#: longest file or folder name an output may have: the file system allows 255 bytes, and results are
+#: staged under the name with a prefix and a suffix of 25 characters
+MAX_NAME = 200
+
+
+def _nearest_existing(path: Path, key) -> Path:
+    """``path`` itself or its closest ancestor that exists (a symbolic link counts, broken or not)."""
     p = path.absolute()
-    while not p.exists() and p != p.parent:
+    while not os.path.lexists(p) and p != p.parent:
         p = p.parent
+    if p.is_symlink() and not p.exists():
+        raise InputError(f"{str(p)!r} is a broken symbolic link (or a loop of them)", path, key)
     return p
 
 
@@ -59,39 +66,63 @@ def _probe_writable(folder: Path, path: Path, key: str) -> None:
     os.unlink(tmp)
 
 
+def _os_guard(fn):
+    """An operating-system refusal while checking a path (a name too long, a loop of links) is
+    bad input, said in one line, not a traceback."""
+    def checked(path, *args, **kwargs):
+        try:
+            return fn(path, *args, **kwargs)
+        except OSError as exc:
+            key = kwargs.get("key", args[0] if args else None)
+            raise InputError(f"unusable path ({exc.strerror or exc})", str(path)[:200], key) from None
+    checked.__doc__, checked.__name__ = fn.__doc__, fn.__name__
+    return checked
+
+
+@_os_guard
 def check_output_dir(path, key: str = "--out") -> Path:
     """Check, before any work, that ``path`` can be (or already is) a writable output folder.
 
     Nothing is created. Raises :class:`InputError` naming the path and ``key`` when ``path`` is an
-    existing file, lies below a file, or cannot be written to.
+    existing file, lies below a file, is a broken link, or cannot be written to.
     """
     path = Path(path)
-    if path.exists() and not path.is_dir():
+    if any(len(part) > MAX_NAME for part in path.parts):  # staged as ".NAME.staging-XXXXXXXX" beside it
+        raise InputError(f"a name in the path is longer than {MAX_NAME} characters", str(path)[:200] + "…", key)
+    if os.path.lexists(path) and not path.is_dir():
         raise InputError("exists and is not a folder", path, key)
-    base = _nearest_existing(path)
+    base = _nearest_existing(path, key)
     if not base.is_dir():
         raise InputError(f"lies below {str(base)!r}, which is a file, not a folder", path, key)
     _probe_writable(base, path, key)
     return path
 
 
+@_os_guard
 def check_output_file(path, key: str) -> Path:
-    """Check, before any work, that the file ``path`` can be written (atomically, beside itself)."""
+    """Check, before any work, that the file ``path`` can be written (atomically, beside itself):
+    a new name, or an existing regular file — never a folder, a device, a FIFO or a symbolic link,
+    which the atomic rename would replace by a plain file."""
     path = Path(path)
     if path.is_dir():
         raise InputError("is a folder, expected a file name", path, key)
-    base = _nearest_existing(path.parent)
+    if os.path.lexists(path) and (path.is_symlink() or not path.is_file()):
+        raise InputError("is not a regular file (a device, a FIFO or a link); name a plain file", path, key)
+    base = _nearest_existing(path.parent, key)
     if not base.is_dir():
         raise InputError(f"lies below {str(base)!r}, which is a file, not a folder", path, key)
     _probe_writable(base, path, key)
     return path
 
 
+@_os_guard
 def check_input_file(path, key: str | None = None) -> Path:
     """An existing, readable regular file, or :class:`InputError` saying which of those it is not."""
     path = Path(path)
     if path.is_dir():
         raise InputError("is a folder, expected a file", path, key)
+    if path.is_symlink() and not path.exists():
+        raise InputError("is a broken symbolic link (or a loop of them)", path, key)
     if not path.exists():
         raise InputError("file not found", path, key)
     if not path.is_file():
@@ -109,6 +140,8 @@ def read_toml(path) -> dict:
         return tomllib.loads(path.read_bytes().decode("utf-8-sig"))
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"not valid TOML ({exc})", path) from None
+    except RecursionError:
+        raise InputError("not valid TOML here (arrays or tables nested too deeply)", path) from None
     except UnicodeDecodeError:
         raise InputError("not a text file", path) from None
 

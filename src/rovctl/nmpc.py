@@ -212,13 +212,14 @@ def _rate_limit(v, source, key):
 
 
 def _weights(n, default, doc, unit, attr):
-    return vector(n, default, doc, unit=unit, ge=0.0, broadcast=True, attr=attr,
+    return vector(n, default, doc, unit=unit, ge=0.0, le=1e12, broadcast=True, attr=attr,
                   convert=lambda a: tuple(float(x) for x in a))
 
 
 NMPC_SCHEMA = Schema("", {
     "horizon": table(Schema("horizon", {
-        "N": integer(20, "horizon, steps", ge=1),
+        "N": integer(20, "horizon, steps (at most 500: the QP grows with N, and 500 steps of 0.1 s are 50 s)",
+                     ge=1, le=500),
         "dt": number(0.1, "prediction step", unit="s", gt=0.0),
         "rk4_substeps": integer(1, "RK4 substeps per step of the prediction model", ge=1),
     }, doc="prediction horizon"), flatten=True),

@@ -191,26 +191,31 @@ def _direction_from_deg(a: np.ndarray) -> np.ndarray:
     return np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
 
 
+#: bounds of plausibility, not of physics: a typo (1e308) must be one line, not an overflow deep in
+#: the allocation. 100 m of lever arm and 1e7 N (a 1000-tonne vehicle) are far beyond any ROV.
+MAX_ARM = 100.0
+MAX_FORCE = 1e7
+
 THRUSTER = Schema("thrusters", {
     "name": string(REQUIRED, "an identifier, unique in the vessel"),
-    "position": vector(3, REQUIRED, "position in the body frame", unit="m"),
+    "position": vector(3, REQUIRED, "position in the body frame", unit="m", ge=-MAX_ARM, le=MAX_ARM),
     "direction": vector(3, None, "unit vector of positive thrust, body frame (or direction_deg)"),
     "direction_deg": vector(2, None, "[azimuth, elevation] of positive thrust (or direction)", unit="deg"),
-    "h_forward": number(REQUIRED, "force→speed map n = h·√u for u ≥ 0", unit="rpm/√N", gt=0.0),
-    "h_reverse": number(REQUIRED, "the same for u < 0", unit="rpm/√N", gt=0.0),
+    "h_forward": number(REQUIRED, "force→speed map n = h·√u for u ≥ 0", unit="rpm/√N", ge=1e-3, le=1e5),
+    "h_reverse": number(REQUIRED, "the same for u < 0", unit="rpm/√N", ge=1e-3, le=1e5),
     "time_constant": number(0.0, "first-order thruster lag (0: none)", unit="s", ge=0.0),
     "rate_limit": number(np.inf, "largest |du/dt| (inf: none)", unit="N/s", ge=0.0, allow_inf=True),
 }, doc="one thruster ([[thrusters]])")
 
 SONAR = Schema("sonars", {
     "name": string(REQUIRED, "beam name"),
-    "position": vector(3, REQUIRED, "position in the body frame", unit="m"),
+    "position": vector(3, REQUIRED, "position in the body frame", unit="m", ge=-MAX_ARM, le=MAX_ARM),
     "direction": vector(3, REQUIRED, "unit vector of the beam, body frame"),
     "max_range": number(REQUIRED, "maximum range", unit="m", gt=0.0),
 }, doc="one downward sonar beam ([[sonars]])")
 
 CAMERA = Schema("camera", {
-    "position": vector(3, REQUIRED, "position in the body frame", unit="m"),
+    "position": vector(3, REQUIRED, "position in the body frame", unit="m", ge=-MAX_ARM, le=MAX_ARM),
     "fov_across_deg": number(REQUIRED, "full field of view across track", unit="deg", gt=0.0, lt=180.0),
     "fov_along_deg": number(REQUIRED, "full field of view along track", unit="deg", gt=0.0, lt=180.0),
 }, doc="survey camera")
@@ -232,8 +237,8 @@ VESSEL = Schema("", {
         "D_q": vector(6, REQUIRED, "quadratic damping diagonal (≥ 0)", unit="N·s²/m², N·m·s²/rad²"),
     }, doc="damping"), default=REQUIRED),
     "restoring": table(Schema("restoring", {
-        "W": number(REQUIRED, "weight", unit="N", ge=0.0),
-        "B": number(REQUIRED, "buoyancy", unit="N", ge=0.0),
+        "W": number(REQUIRED, "weight", unit="N", ge=0.0, le=MAX_FORCE),
+        "B": number(REQUIRED, "buoyancy", unit="N", ge=0.0, le=MAX_FORCE),
         "r_g": vector(3, REQUIRED, "centre of gravity, body frame", unit="m"),
         "r_b": vector(3, REQUIRED, "centre of buoyancy, body frame", unit="m"),
     }, doc="restoring forces"), default=REQUIRED),
@@ -245,7 +250,7 @@ VESSEL = Schema("", {
         "w": vector(6, REQUIRED, "constant environmental disturbance", unit="N, N·m"),
     }, doc="disturbance"), default=REQUIRED),
     "propulsion": table(Schema("propulsion", {
-        "rpm_max": number(REQUIRED, "thruster speed limit", unit="rpm", gt=0.0),
+        "rpm_max": number(REQUIRED, "thruster speed limit", unit="rpm", gt=0.0, le=1e5),
     }, doc="propulsion"), default=REQUIRED),
     "thrusters": list_of(THRUSTER, REQUIRED, "the thrusters ([[thrusters]], at least one)"),
     "sonars": list_of(SONAR, [], "the sonar beams ([[sonars]])"),

@@ -25,7 +25,8 @@ def literal(text) -> str:
     """A user's string (a scenario or campaign name, a file name) made safe to show in a figure:
     matplotlib reads ``$…$`` as mathtext, so a name such as ``"bad $\\frac{$ x"`` would raise while
     the figure is drawn, after all the work is done. Dollar signs are escaped; nothing else is."""
-    return str(text).replace("$", r"\$")
+    text = "".join(c if c.isprintable() else f"\\x{ord(c):02x}" for c in str(text))  # no glyph for a control code
+    return text.replace("$", r"\$")
 
 
 #: states whose unit is rad (η angles) or rad/s (ν rates); plotted in degrees

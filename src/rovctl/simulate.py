@@ -973,6 +973,12 @@ def write_run(result: RunResult, out_dir, plots: bool = True, save_theta=None) -
     try:
         _write_run_files(result, out, plots, theta_stage)
         final.mkdir(exist_ok=True)
+        staged = {p.relative_to(out) for p in out.rglob("*") if p.is_file()}
+        # an earlier run's artefacts that this run does not write (its plots, its events) would mix
+        # two runs in one folder: they go; anything else a user put there stays
+        for old in [*(final / n for n in _RUN_FILES), *(final / "plots").glob("*.png")]:
+            if old.is_file() and not old.is_symlink() and old.relative_to(final) not in staged:
+                old.unlink()
         for src in sorted(out.rglob("*")):
             if src.is_file() and src != theta_stage:
                 dst = final / src.relative_to(out)
@@ -984,6 +990,10 @@ def write_run(result: RunResult, out_dir, plots: bool = True, save_theta=None) -
     finally:
         shutil.rmtree(out, ignore_errors=True)
     return final
+
+
+#: the files of a run folder (besides plots/*.png)
+_RUN_FILES = ("scenario.toml", "timeseries.csv", "metrics.json", "events.csv", "plant_theta.toml")
 
 
 def _write_run_files(result: RunResult, out: Path, plots: bool, save_theta) -> None:

@@ -21,6 +21,19 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _workers(text: str) -> int:
+    """A worker count: 0 (in this process) up to four per core — each is a process running a whole
+    closed loop; more only queue for the same cores and multiply the memory."""
+    import argparse  # noqa: PLC0415
+    import os  # noqa: PLC0415
+
+    v = _positive_int(text)
+    cap = 4 * (os.cpu_count() or 1)
+    if v > cap:
+        raise argparse.ArgumentTypeError(f"at most {cap} (four per core on this machine), got {v}")
+    return v
+
+
 def register(sub) -> None:
     p = sub.add_parser(
         "campaign",
@@ -33,7 +46,7 @@ def register(sub) -> None:
     )
     p.add_argument("campaign", type=Path, help="campaign file (campaigns/*.toml)")
     p.add_argument("--out", required=True, type=Path, help="output folder (results.csv, summary.json, *.png)")
-    p.add_argument("--workers", type=_positive_int, default=1, help="LocalCluster worker processes (0: run in this process without Dask); default 1")
+    p.add_argument("--workers", type=_workers, default=1, help="LocalCluster worker processes (0: run in this process without Dask); default 1")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="address of an existing Dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--runs", type=_positive_int, default=None, metavar="N", help="only the campaign's first N runs")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

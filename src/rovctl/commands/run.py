@@ -48,8 +48,15 @@ def parse_overrides(items, controller=None) -> dict:
         parts = key.strip().split(".")
         if not all(parts):
             raise InputError(f"bad key {key!r}", key="--set")
-        for part in parts[:-1]:
+        for i, part in enumerate(parts[:-1]):
             node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise InputError(f"{'.'.join(parts[:i + 1])} was set to a value by an earlier --set, so "
+                                 f"{key.strip()!r} cannot set a key inside it", key="--set")
+        if isinstance(val, dict) and isinstance(node.get(parts[-1]), dict):
+            from ..scenario import merge
+
+            val = merge(node[parts[-1]], val)  # a table merges with earlier --set keys inside it
         node[parts[-1]] = val
     if controller:
         over.setdefault("controller", {})["type"] = controller
@@ -76,8 +83,15 @@ def run(args) -> int:
     check_output_dir(args.out, "--out")
     if args.save_theta is not None:
         check_output_file(args.save_theta, "--save-theta")
+        out, theta = Path(args.out).absolute(), Path(args.save_theta).absolute()
+        if out in theta.parents:
+            raise InputError(f"is inside the run folder {str(args.out)!r}, whose files the run replaces; name a file "
+                             "outside it", args.save_theta, "--save-theta")
     over = parse_overrides(args.set, args.controller)
     scenario = load_scenario(args.scenario, overrides=over)
+    if args.save_theta is not None and scenario.controller_type != "mrac":
+        raise InputError(f"θ̂ is the MRAC's; this run flies the {scenario.controller_type.upper()}", args.save_theta,
+                         "--save-theta")
     res = run(scenario, progress=not args.quiet, warn=warn_line(args.command))
     write_run(res, args.out, plots=not args.no_plots, save_theta=args.save_theta)
     if not args.quiet:
