@@ -805,7 +805,9 @@ def _supervision_metrics(metrics: dict, data, cols, supervisor: Supervisor, s: S
     if s.is_survey:
         target = (s.supervisor or SupervisorConfig()).coverage_target
         cov = metrics.get("coverage_fraction")
-        if cov is None or not np.isfinite(cov) or cov < target:
+        if cov is None or not np.isfinite(cov):
+            reasons.append("coverage unknown")
+        elif cov < target:
             reasons.append(f"coverage {cov:.2%} below the {target:.0%} target")
         if metrics.get("off_map_fraction", 0.0) > 0:
             reasons.append(f"off the seabed map for {metrics['off_map_fraction']:.1%} of the run (true altitude "

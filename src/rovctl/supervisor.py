@@ -255,7 +255,7 @@ class Supervisor:
             if t - self._safe_since >= self.cfg.abort_timeout - 1e-9:
                 self.mode = MODES["aborted"]
                 self.aborted_at = t
-                self.abort_reason = self._reason(self._cause, present)
+                self.abort_reason = self._reason(self._cause)
                 self._log(t, "abort", self._cause, self.abort_reason)
             elif self._clear_for >= self.cfg.resume_time - 1e-9:
                 self.mode = MODES["mission"]
@@ -269,7 +269,7 @@ class Supervisor:
         return self.aborted_at is not None and self._last_t - self.aborted_at >= self.settle_time
 
     # ------------------------------------------------------------------ internals
-    def _reason(self, cause: str, present) -> str:
+    def _reason(self, cause: str) -> str:
         texts = {
             "altitude_lost": f"no valid altitude for more than {self.cfg.altitude_timeout:g} s",
             "altitude_floor": f"estimated altitude below the {self.cfg.min_altitude:g} m floor",
@@ -299,7 +299,7 @@ class Supervisor:
             target = z_now - self.cfg.climb_without_seabed
         self._z_target = max(target, self.cfg.min_depth)
         self._depth.reset(z)
-        self._log(t, "safe", cause, self._reason(cause, [cause]) + f"; holding, climbing to z = {self._z_target:.2f} m")
+        self._log(t, "safe", cause, self._reason(cause) + f"; holding, climbing to z = {self._z_target:.2f} m")
 
     def _safe_reference(self, dt: float, x_ctrl) -> Reference:
         x, y, psi, wp = self._hold
