@@ -6,6 +6,8 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-test
 BENCH_STAMP := $(VENV)/.installed-bench
 OUT    ?= results
+# pytest workers (pytest-xdist): one per core; JOBS=0 runs the suite in one process
+JOBS   ?= $(shell nproc 2>/dev/null || echo 2)
 
 .PHONY: all test survey bench clean venv
 
@@ -16,17 +18,17 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -e '.[test,pandas]'
 	touch $@
 
 $(BENCH_STAMP): pyproject.toml $(STAMP)
-	$(BIN)/python -m pip install --quiet -e '.[test,bench]'
+	$(BIN)/python -m pip install --quiet -e '.[test,pandas,bench]'
 	touch $@
 
 venv: $(STAMP)
 
 test: $(STAMP)
-	MPLBACKEND=Agg $(BIN)/python -m pytest -q
+	MPLBACKEND=Agg $(BIN)/python -m pytest -q -n $(JOBS)
 
 survey: $(STAMP)
 	MPLBACKEND=Agg $(BIN)/rovctl survey --out $(OUT)/survey

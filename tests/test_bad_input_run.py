@@ -307,7 +307,7 @@ CASES = {
     "set_controller_int": _set_case(["controller=1"], ["controller"]),
     "set_without_equals": _set_case(["scenario.duration"], ["scenario.duration"], files=["--set"]),
     "set_empty_key_part": _set_case(["a..b=1"], ["a..b"], files=["--set"]),
-    "unknown_controller": _set_case([], ["pid"], files=["--controller"], controller="pid"),
+    "unknown_controller": _set_case([], ["lqr"], files=["--controller"], controller="lqr"),
     # vessel file
     "vessel_sonars_int": _vessel_case(_no_sonars_table, ["sonars"]),
     "vessel_W_inf": _vessel_case(_sub(r"^W = 405\.0.*$", "W = inf"), ["restoring.W"]),
@@ -391,14 +391,6 @@ def test_survey_default_scenario_start_below_seabed(tmp_path, capsys, monkeypatc
     assert not out.exists()
 
 
-def test_survey_default_scenario_missing(tmp_path, capsys, monkeypatch):
-    monkeypatch.chdir(tmp_path)  # no scenarios/survey.toml here
-    out = tmp_path / "out"
-    code, stdout, err = _run(["survey", "--out", out, *SHORT], capsys)
-    _check_error(code, stdout, err, ["survey.toml"])
-    assert not out.exists()
-
-
 # --------------------------------------------------------------------------------------------
 # rovctl compare
 
@@ -419,7 +411,7 @@ def test_compare_bad_input_existing_out_untouched(case, tmp_path, capsys):
     _check_case(case, tmp_path, capsys, command="compare", prefill=True)
 
 
-@pytest.mark.parametrize("controllers, needle", [("mrac,pid", "pid"), (",", "--controllers")])
+@pytest.mark.parametrize("controllers, needle", [("mrac,lqr", "lqr"), (",", "--controllers")])
 def test_compare_bad_controllers(tmp_path, capsys, controllers, needle):
     out = tmp_path / "out"
     code, stdout, err = _run(["compare", THESIS, "--controllers", controllers, "--out", out, *SHORT], capsys)

@@ -141,7 +141,7 @@ def test_replay_bad_log_existing_dir_untouched(tmp_path, minerva_path, capsys, g
     shutil.copytree(good_run, out)
     capsys.readouterr()
     before = {p.name: p.read_bytes() for p in out.iterdir()}
-    assert set(before) == {"replay.csv", "comparison.json", "replay.png"}
+    assert set(before) == {"replay.csv", "comparison.json", "replay.png", "replay_error.png"}
     log, needle = _bad_log(tmp_path, case)
     code, _, err = _run(["replay", log, "--model", minerva_path, "--out", out], capsys)
     assert code == 2

@@ -93,3 +93,29 @@ def test_engine_flag_on_the_command_line(tmp_path, capsys):
     code = main(["run", str(ROOT / "scenarios" / "survey.toml"), "--out", str(tmp_path / "n"), "--engine", "compiled",
                  "--controller", "nmpc", "--no-plots", "--quiet"])
     assert code == 2 and "compiled loop does not apply" in capsys.readouterr().err
+
+
+def test_the_same_scenario_again_loads_its_library_without_building_the_step(monkeypatch):
+    """A scenario run again finds its compiled loop by ``warm_key`` (source, resolved scenario, file bytes)
+    without building the step's graph, and flies the same numbers: the second run must not call
+    ``SurveyLoop._build`` and its log must equal the first's bit for bit. A changed scenario has another key
+    (it builds the step and finds the library by the step's digest instead)."""
+    from rovctl.mission import compiled
+
+    over = {"scenario": {"duration": 40.0}}
+    sc = load_scenario(ROOT / "scenarios" / "survey.toml", overrides=over)
+    first = run(sc, engine="compiled")
+    key = compiled.warm_key(sc, "survey", 100)
+    assert compiled._warm_path(compiled.SurveyLoop.NAME, key).is_file()
+
+    def built(*args, **kwargs):
+        raise AssertionError("the step was built again for the same scenario")
+
+    monkeypatch.setattr(compiled.SurveyLoop, "_build", built)
+    again = load_scenario(ROOT / "scenarios" / "survey.toml", overrides=over)
+    assert compiled.warm_key(again, "survey", 100) == key
+    second = run(again, engine="compiled")
+    np.testing.assert_array_equal(first.data, second.data)
+    other = load_scenario(ROOT / "scenarios" / "survey.toml",
+                          overrides={**over, "current": {"speed": 0.31}})
+    assert compiled.warm_key(other, "survey", 100) != key

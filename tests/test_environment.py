@@ -177,3 +177,16 @@ def test_thruster_dynamics_from_vessel_file():
     assert td.u.shape == (len(params.thrusters),) and not td.active
     with pytest.raises(InputError):
         ThrusterDynamics(params, time_constant=[0.1, -1.0, 0.0, 0.0, 0.0])
+
+
+def test_steps_in_blocks_equal_one_step_at_a_time():
+    """``Current.steps(dt, n)`` (what the compiled engine reads per chunk) against ``n`` calls of
+    ``step(dt)`` on a twin with the same seed, across the boundary of the pre-drawn noise chunk (4096 steps):
+    bit-identical, as both read the same stepped-ahead chunk; and the object ends in the same state."""
+    cfg = {"speed": 0.3, "direction_deg": 40.0, "speed_std": 0.05, "direction_std_deg": 10.0}
+    a, b = Current(cfg, rng=11), Current(cfg, rng=11)
+    blocks = [a.steps(0.05, m) for m in (100, 3000, 1500, 7)]
+    one = np.column_stack([b.step(0.05) for _ in range(4607)])
+    np.testing.assert_array_equal(np.hstack(blocks), one)
+    np.testing.assert_array_equal(a.state, b.state)
+    np.testing.assert_array_equal(a.velocity, b.velocity)

@@ -131,9 +131,13 @@ def test_waypoint_function_matches_the_thesis_law_on_the_thesis_mission():
                             jitter=0.01)
     want = _thesis_waypoint_law(THESIS_WAYPOINTS, THESIS_ETA0, dt, poses, zrs)
     assert rows[-1, -1] == 1.0 and g.waypoints_reached == 8  # the whole mission was flown
-    # the same equations in the same order in IEEE doubles: only round-off (positions ≈ 60 m,
-    # 1e-12 is ≈ 10⁴ ulp of them)
-    np.testing.assert_allclose(rows, want, rtol=0, atol=1e-12)
+    # the same equations in the same order in IEEE doubles, with the heading model's ZOH matrices from two
+    # exact methods (the law's closed form, scipy's expm here), which differ by ≈ 5e-15
+    # (test_heading_zoh_closed_form_equals_expm): over 12 000 steps of the marginally damped heading filter
+    # that difference accumulates to ≈ 12 000 × 5e-15 × ψ ≈ 2e-10 at most; 1e-9 is ≈ 10⁵–10⁶ ulp of the
+    # 60 m positions and far below any logic difference (a waypoint accepted one sample apart moves η_d by
+    # centimetres)
+    np.testing.assert_allclose(rows, want, rtol=0, atol=1e-9)
 
 
 def test_waypoints_within_one_radius_are_accepted_in_one_sample():
@@ -348,3 +352,17 @@ def test_the_builder_is_usable_without_a_runtime_object():
     assert r.eta_ddot_d[0] == pytest.approx(0.3 / 30.0, rel=1e-12)  # U̇_d = U_r/T_U from rest (4.6)
     assert g1[9] == pytest.approx(0.3 * (1 - math.exp(-0.1 / 30.0)), rel=1e-12)  # exact ZOH of (4.6)
     assert math.isnan(r.cross_track) and not r.on_line
+
+
+@pytest.mark.parametrize("zeta", [0.0, 0.3, 1.0 - 1e-7, 1.0, 1.0 + 1e-7, 1.7, 5.0])
+@pytest.mark.parametrize("omega, dt", [(0.05, 0.05), (0.2, 0.05), (1.0, 0.2), (3.0, 1.0)])
+def test_heading_zoh_closed_form_equals_expm(omega, zeta, dt):
+    """The closed-form ZOH of the heading model (thesis 4.1) against scipy's matrix exponential of the
+    augmented [[A, B], [0, 0]] dt: under-, critically and over-damped, and either side of ζ = 1 where the
+    closed form switches to its series. 1e-13: both are exact to a few ulps of entries of order 1; the
+    critical-damping series is exact to (q dt)⁴/120 < 1e-24 there."""
+    from rovctl.guidance.reference import heading_zoh
+
+    E = _heading_zoh(omega, zeta, dt)
+    ref = (E[0, 0], E[0, 1], E[1, 0], E[1, 1], E[0, 2], E[1, 2])
+    np.testing.assert_allclose(heading_zoh(omega, zeta, dt), ref, rtol=0, atol=1e-13)

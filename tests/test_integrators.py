@@ -130,3 +130,25 @@ def test_bad_counts(model):
         rk4_step(model.dynamics, 0.1, n_substeps=0)
     with pytest.raises(InputError, match="at least 1"):
         many_steps(rk4_step(model.dynamics, 0.1), 0)
+
+
+@pytest.mark.parametrize("form", ["thesis", "extended"])
+def test_plant_step_with_the_mass_inverse_once_equals_rk4_of_dynamics_env(model, form):
+    """The plant's period step factorises M(θ)⁻¹ once per call instead of once per RK4 stage. Against
+    ``rk4_step(model.dynamics_env, …)`` (the solve in every stage) at a perturbed θ, with a current and an
+    external force, in both model forms: 1e-12 relative — the same RK4 stages, the inertia solve done as a
+    product with the inverse, so only rounding differs; and it must have fewer operations (that is its
+    reason to exist)."""
+    from rovctl.vessel.plant import plant_step_function
+
+    m = model.with_options(form)
+    ref = rk4_step(m.dynamics_env, 0.05, n_substeps=5)
+    fn = plant_step_function(m, 0.05, 5, "plant_period")
+    rng = np.random.default_rng(3)
+    theta = np.asarray(m.theta_nominal, float).ravel() * (1 + 0.3 * rng.uniform(-1, 1, m.n_theta))
+    for _ in range(5):
+        x = np.concatenate([rng.uniform(-2, 2, 3) + [0, 0, 10], rng.uniform(-0.3, 0.3, 3), rng.uniform(-0.5, 0.5, 6)])
+        args = (x, rng.uniform(-200, 200, 6), theta, [0.2, -0.1, 0.0], rng.uniform(-20, 20, 6))
+        a, b = np.array(fn(*args)).ravel(), np.array(ref(*args)).ravel()
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.max(np.abs(b)))
+    assert fn.n_instructions() < 0.7 * ref.n_instructions()

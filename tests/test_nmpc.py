@@ -141,7 +141,7 @@ def test_saturating_demand_stays_within_bounds_and_reports_it(model, params):
             n_at += ctrl.info["at_bound"] > 0
             # the planned inputs over the whole horizon respect the bounds (QP tolerance)
             assert np.all(ctrl.plan_u >= u_min - 1e-6) and np.all(ctrl.plan_u <= u_max + 1e-6)
-        x = np.array(ctrl.F(x, u)).ravel()
+        x = np.array(ctrl.F(x, u, np.zeros(6))).ravel()
     # HPIPM may stall at such demands (then the fallback acts, see the fallback test); the checks
     # above must have seen real solutions, and the demand beyond saturation puts each of them at
     # a bound
@@ -157,7 +157,7 @@ def test_failed_thruster_gives_zero_force_also_mid_run(model, params, solver):
     for k in range(4):
         u = ctrl.step(0.1 * k, x, ref)
         assert u[0] == 0.0
-        x = np.array(ctrl.F(x, u)).ravel()
+        x = np.array(ctrl.F(x, u, np.zeros(6))).ravel()
     ctrl.set_failed(("lateral", "port"))  # a second fault injected mid-run
     lo, hi = force_bounds(params, ("lateral", "port"))
     for k in range(4, 8):
@@ -165,7 +165,7 @@ def test_failed_thruster_gives_zero_force_also_mid_run(model, params, solver):
         assert not ctrl.info["failed"]
         assert u[0] == 0.0 and u[3] == 0.0
         assert np.all(u >= lo) and np.all(u <= hi)
-        x = np.array(ctrl.F(x, u)).ravel()
+        x = np.array(ctrl.F(x, u, np.zeros(6))).ravel()
 
 
 @pytest.fixture(scope="module")
@@ -189,7 +189,7 @@ def test_commands_never_leave_the_bounds(shared_rti, params, offset, failed, spe
     for k in range(3):
         u = ctrl.step(0.1 * k, x, Ref(eta, vel, np.zeros(6), vel))
         assert np.all(u >= lo) and np.all(u <= hi)  # exactly, also when a solve fails
-        x = np.array(ctrl.F(x, u)).ravel()
+        x = np.array(ctrl.F(x, u, np.zeros(6))).ravel()
     ctrl.set_failed(())
 
 
@@ -205,7 +205,7 @@ def test_rate_limits_hold_over_the_horizon_and_in_closed_loop(model):
         assert np.all(np.abs(u - u_prev) <= rho * cfg.dt + 1e-6)
         assert np.all(np.abs(np.diff(ctrl.plan_u, axis=0)) <= rho * cfg.dt + 1e-6)
         u_prev = u
-        x = np.array(ctrl.F(x, u)).ravel()
+        x = np.array(ctrl.F(x, u, np.zeros(6))).ravel()
 
 
 # ------------------------------------------------------------------------------------------
@@ -330,3 +330,59 @@ def test_solver_failure_falls_back_to_the_shifted_plan(model, caplog, monkeypatc
     # and the loop goes on: the next good sample solves normally
     ctrl.step(0.3, x, ref)
     assert not ctrl.info["failed"] and ctrl.n_failures == 2
+
+
+# ------------------------------------------------------------------------------------------
+# offset-free tracking (Pannocchia & Rawlings 2003): the disturbance model
+
+
+def _fly(model, ctrl, theta_plant, d_true, x0, ref_at, n):
+    """Closed loop of ``ctrl`` on the model's RK4 plant (θ_plant, constant body force d_true)."""
+    from rovctl.vessel.integrators import rk4_step
+
+    plant = rk4_step(model.dynamics_env, ctrl.config.dt, 4)
+    x = np.asarray(x0, float)
+    for k in range(n):
+        u = ctrl.step(k * ctrl.config.dt, x, ref_at(k * ctrl.config.dt))
+        assert not ctrl.info["failed"]
+        x = np.array(plant(x, ctrl.T @ u, theta_plant, np.zeros(3), d_true)).ravel()
+    return x
+
+
+def test_constant_force_offset_is_the_lqr_one_without_and_zero_with_the_disturbance_model(model, T):
+    """Station keeping at the hover equilibrium X_E against a constant body force τ_d.
+
+    Without a disturbance model the NMPC is the LQR of the linearisation (DARE terminal cost, no
+    rate term): its steady state is the analytic x_ss = (I − Φ + ΓK)⁻¹ Γ_d τ_d of that LQR
+    (Γ_d the ZOH of ∂ẋ/∂τ). With the force estimate the offset must vanish."""
+    tau_d = np.array([12.0, -8.0, 6.0, 0.0, 0.0, 3.0])  # N, N·m: small, so the loop stays linear
+    cfg = BASE.replace(N=10, r_rate=(0.0,) * 5, disturbance="none")
+    A, B = model.linearize(X_E, np.zeros(6))
+    n = A.shape[0]
+    E = np.zeros((n + 6, n + 6))
+    E[:n, :n], E[:n, n:] = A, B
+    Ed = scipy.linalg.expm(E * cfg.dt)
+    Phi, Gam_d = Ed[:n, :n], Ed[:n, n:]
+    K = lqr_gain(model, T, cfg)
+    x_ss = np.linalg.solve(np.eye(n) - Phi + Gam_d @ T @ K, Gam_d @ tau_d)
+    assert np.linalg.norm(x_ss[:3]) > 5e-3  # the offset to be removed is millimetres to centimetres
+    th = model.theta_nominal
+    plain = NMPCController(model, cfg, linearization=(X_E, np.zeros(5)))
+    x = _fly(model, plain, th, tau_d, X_E, lambda t: hold(ETA_E), 300)
+    # after 30 s (≫ the loop's ≈ 1.4 s time constants) the loop is at its steady state; what is
+    # left against the linear LQR is the model's nonlinearity at the offset pose (the restoring
+    # moment's sin θ, the rotation of the thrust, ~ (offset angle)² ≈ 1e-4 relative) and the
+    # QP tolerance: 2 % of the offset
+    np.testing.assert_allclose(x[:6] - ETA_E, x_ss[:6], atol=2e-2 * np.abs(x_ss[:6]).max())
+    free = NMPCController(model, cfg.replace(disturbance="force"), linearization=(X_E, np.zeros(5)))
+    x = _fly(model, free, th, tau_d, X_E, lambda t: hold(ETA_E), 300)
+    # offset-free up to the target's one Newton step for the attitude (NMPCController._steady_target):
+    # the thrust that holds τ_d pitches the thesis model (weak restoring, 121.5 N·m/rad) by
+    # θ_s ≈ 0.045 rad, and the step leaves an error of second order in the tilt, ≈ θ_s² ≈ 2e-3 of
+    # the no-model offset (the QP's own tolerance, 1e-7 / q_pos ≈ 1e-10 m, is far below); 5e-3 of it
+    offset = np.linalg.norm(x_ss[:3])
+    print(f"offset without / with the disturbance model: {offset:.3e} / {np.abs(x[:3] - ETA_E[:3]).max():.3e} m")
+    assert np.abs(x[:3] - ETA_E[:3]).max() < 5e-3 * offset
+    assert abs(x[5] - ETA_E[5]) < 5e-3 * abs(x_ss[5])
+    # and the estimate is the force: d̂ = τ_d on the DOFs the plant can hold (X, Y, Z, N)
+    np.testing.assert_allclose(free.disturbance[[0, 1, 2, 5]], tau_d[[0, 1, 2, 5]], atol=1e-3)

@@ -40,7 +40,7 @@ def test_written_files(excitation_log, model, tmp_path):
     res = replay_log(path, model)
     out = tmp_path / "run"
     paths = write_replay(res, out)
-    assert sorted(p.name for p in out.iterdir()) == ["comparison.json", "replay.csv", "replay.png"]
+    assert sorted(p.name for p in out.iterdir()) == ["comparison.json", "replay.csv", "replay.png", "replay_error.png"]
     with open(paths["csv"]) as fh:
         rows = list(csv.reader(fh))
     assert rows[0] == ["t", *STATES]
@@ -49,7 +49,9 @@ def test_written_files(excitation_log, model, tmp_path):
     np.testing.assert_allclose(table[:, 0], t, rtol=1e-11)
     np.testing.assert_allclose(table[:, 1:], res.X, rtol=1e-11, atol=1e-12)
     doc = json.loads(paths["json"].read_text())
-    assert set(doc["states"]) == set(STATES)
+    assert set(doc["free_run"]["states"]) == set(STATES)
+    assert doc["k_step_ahead"] is None and doc["reset_every"] is None  # not asked for: null, by name
+    doc["states"] = doc["free_run"]["states"]
     # the comparison recomputed from its definition (module docstring) with the simulated states
     # and the log; ψ never nears ±π here, so no wrapping is involved. The errors are ~1e-9, below
     # the CSV's 12-digit rounding of x ≈ 10 m, so they are recomputed from res.X, not the file.
@@ -216,3 +218,185 @@ def test_plot_helper_accepts_own_time_axes(tmp_path):
     with pytest.raises(ValueError, match="series must be"):
         plot_dof_panels(t, {"bad": X[:, :6]}, tmp_path / "q.png")
     assert not (tmp_path / "q.png").exists()
+
+
+
+# --------------------------------------------------------------------------------------------
+# free run, k-step-ahead prediction, periodic re-initialisation (issue 15 item 2)
+
+
+def test_k_step_ahead_against_scipy(excitation_log, model, thesis_numpy):
+    """Each k-step-ahead prediction is the log's state integrated ``horizon`` seconds with the held
+    inputs: recomputed here, for a few starts, by scipy DOP853 on the numpy model (a second method
+    and a second model implementation). The log's own states are that same DOP853 solution, so the
+    prediction error is RK4's: ≲ 1e-8 over 5 s, required below 1e-6 (a wrong hold or a wrong end row
+    would be off by far more, see test_replay_matches_scipy_on_60s_excitation)."""
+    path, t, tau, X_ref = excitation_log
+    res = replay_log(path, model, horizon=5.0, stride=7)
+    k = res.k_step_ahead
+    t_end, X_pred, t_start = res.prediction
+    starts = np.flatnonzero(np.isin(t, t_start))
+    assert k["stride"] == 7 and np.array_equal(starts, np.arange(0, starts[-1] + 1, 7))
+    ends = np.searchsorted(t, t_end)
+    # the end row is the first sample at or after t_i + 5 s
+    assert np.all(t[ends] >= t_start + 5.0 - 1e-9) and np.all(t[ends - 1] < t_start + 5.0)
+    for i in (0, len(starts) // 2, len(starts) - 1):
+        a, b = starts[i], ends[i]
+        X_sp = integrate_zoh_scipy(thesis_numpy.rhs, X_ref[a], t[a:b + 1], tau[a:b + 1], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(X_pred[i], X_sp[-1], atol=1e-6)
+    assert max(c["max"] for c in k["states"].values()) < 1e-6
+    assert k["predictions"] == starts.size and k["diverged_at_s"] is None
+
+
+def test_reset_every_against_segments(excitation_log, model):
+    """Re-initialising every 10 s equals replaying each 10 s piece of the log on its own from its
+    first logged state (the same integrator, so to the last few bits: 1e-12), and at a reset row the
+    state reported is the one the segment arrived with, not the logged one it restarts from."""
+    path, t, tau, X_ref = excitation_log
+    res = replay_log(path, model, reset_every=10.0)
+    r = res.reset_every
+    resets = [0]
+    while np.any(t >= t[resets[-1]] + 10.0 - 1e-9):
+        resets.append(int(np.flatnonzero(t >= t[resets[-1]] + 10.0 - 1e-9)[0]))
+    assert r["resets"] == len(resets) and r["period_s"] == 10.0
+    bounds = resets + [t.size - 1]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        cols = {"t": t[a:b + 1], **{c: tau[a:b + 1, j] for j, c in enumerate(TAUS)},
+                **{s: X_ref[a:b + 1, j] for j, s in enumerate(STATES)}}
+        seg = replay_log(cols, model)
+        np.testing.assert_allclose(res.X_reset[a:b + 1][1:], seg.X[1:], rtol=0, atol=1e-12)
+    # the comparison is of the rows as reported (reset rows included, with their arrival state)
+    e = res.X_reset[:, 0] - X_ref[:, 0]
+    assert r["states"]["x"]["max"] == pytest.approx(np.abs(e).max(), rel=1e-12)
+    assert np.abs(e[resets[1:]]).max() > 0  # a reset row's error is not zeroed
+
+
+def test_reset_and_horizon_need_the_full_state(tmp_path, model):
+    path = write_log(tmp_path / "part.csv", ("t",) + TAUS + STATES[:6], _good()[:, :13])
+    for kw, key in (({"horizon": 0.2}, "--horizon"), ({"reset_every": 0.2}, "--reset-every")):
+        with pytest.raises(InputError, match=r"column 'u'.*re-initialises from the logged state"):
+            replay_log(path, model, x0=np.zeros(12), **kw)
+    path = write_log(tmp_path / "full.csv", ("t",) + TAUS + STATES, _good())
+    with pytest.raises(InputError, match=r"--horizon.*longer than the log"):
+        replay_log(path, model, horizon=5.0)
+    for kw, key in (({"horizon": -1}, "--horizon"), ({"reset_every": float("nan")}, "--reset-every"),
+                    ({"horizon": 0.1, "stride": 1.5}, "--stride")):
+        with pytest.raises(InputError, match=key):
+            replay_log(path, model, **kw)
+
+
+def test_free_run_divergence_is_reported_not_raised(tmp_path, model):
+    """RK4 with 0.5 s steps is unstable on the quadratic heave damping at ≈ 4 m/s (λ ≈ 2·578·4.2/405
+    ≈ 12 s⁻¹, hλ ≈ 6 > 2.8, RK4's stability bound): the free run under 10⁴ N of heave force leaves
+    the floats, and says when (diverged_at_s) instead of raising; re-initialised before every step
+    from the logged rest state, every single step stays finite, so that run compares every row."""
+    t = np.arange(0, 30.0, 0.5)
+    tau = np.zeros((t.size, 6))
+    tau[:, 2] = 1e4
+    path = write_log(tmp_path / "wild.csv", ("t",) + TAUS + STATES, np.column_stack([t, tau, np.zeros((t.size, 12))]))
+    res = replay_log(path, model, max_step=0.5, reset_every=0.5)
+    assert res.info["diverged_at_s"] is not None and 0 < res.info["diverged_at_s"] < 30
+    assert res.reset_every["diverged_at_s"] is None and res.reset_every["compared"] == t.size
+    assert np.all(np.isfinite(res.X_reset))
+
+
+def test_replay_figure_units_match_run_plots(excitation_log, model):
+    """replay.png uses the run plots' units (rovctl.mission.report: rad, rad/s, "name [unit]")."""
+    from rovctl.mission import report
+    from rovctl.plotting import dof_panels_figure
+
+    path, t, _, X_ref = excitation_log
+    fig = dof_panels_figure(t, {"logged": X_ref})
+    labels = [ax.get_ylabel() for ax in fig.axes]
+    assert "psi [rad]" in labels and "r [rad/s]" in labels and "x [m]" in labels
+    assert report._UNITS_ETA[5] == "rad" and report._UNITS_NU[5] == "rad/s"
+    # the data are drawn as they are (no degree conversion): ψ's line is the logged ψ in rad
+    ax = fig.axes[5 * 2]  # state j is drawn in row j % 6, column j // 6 of the 6 × 2 grid
+    assert ax.get_ylabel() == "psi [rad]"
+    np.testing.assert_array_equal(ax.lines[0].get_ydata(), X_ref[:, 5])
+
+
+# the thesis mission's own log: written by the run folder's writer, replayed over all 976 s
+
+
+@pytest.fixture(scope="module")
+def thesis_log(tmp_path_factory):
+    """``rovctl run scenarios/thesis_simulation.toml`` (compiled engine, ≈ 5 s with a warm cache)
+    written to a run folder by the same writer as the CLI's; the replay's 31 columns read back."""
+    from conftest import ROOT
+    from rovctl.mission.results import write_run
+    from rovctl.mission.scenario import load_scenario
+    from rovctl.mission.simulate import run
+
+    result = run(load_scenario(ROOT / "scenarios" / "thesis_simulation.toml"))
+    out = write_run(result, tmp_path_factory.mktemp("thesis") / "run", plots=False)
+    path = out / "timeseries.csv"
+    with path.open() as fh:
+        header = fh.readline().strip().split(",")
+    assert header[:31] == ["t", *STATES, *[f"{s}_d" for s in STATES], *TAUS]
+    # only the columns a replay uses are parsed (the file has 107): the numbers are the file's
+    data = np.loadtxt(path, delimiter=",", skiprows=1, usecols=range(31))
+    return header[:31], data, result
+
+
+def test_thesis_log_replays_with_reset_every_60s(thesis_log, model):
+    """Issue 15: the full thesis mission (976 s) replayed from its own log with the state
+    re-initialised every 60 s reproduces the logged positions to 1e-3 m. The log's digits are exact
+    (float64 round trip: the file's numbers equal the run's), so what is left is the rounding of two
+    evaluations of the same RK4 (the compiled engine's and the replay's) grown by at most e² over
+    60 s (heave's unstable pole of the thesis model, K_cd < 0: ≈ 1/30 s⁻¹): 1e-9 m is required,
+    six orders inside the issue's bound. The free run over the same log is reported beside it: there
+    the same rounding grows for 976 s (e^32) to centimetres in z."""
+    cols, data, result = thesis_log
+    np.testing.assert_array_equal(data, result.data[:, :31])  # exact digits: the written log is the run
+    res = replay_log((cols, data), model, reset_every=60.0)
+    r = res.reset_every
+    assert r["resets"] == 17 and r["diverged_at_s"] is None  # 976 s / 60 s
+    pos = max(r["states"][s]["max"] for s in ("x", "y", "z"))
+    assert pos <= 1e-3  # the issue's bound, m
+    assert pos <= 1e-9  # see the docstring
+    # the free run is honest about the unstable model: far worse than the reset run, in z
+    assert res.comparison["z"]["max"] > 1e3 * r["states"]["z"]["max"]
+
+
+def test_panel_legend_does_not_cover_the_title():
+    """The identification and replay figures carry a long title and a legend: drawn, their boxes
+    do not intersect (the legend used to sit on the title's line, over its end)."""
+    from rovctl.plotting import dof_panels_figure
+
+    t = np.linspace(0, 1, 5)
+    X = np.zeros((5, 12))
+    title = "identification from timeseries.csv: free simulation over the hold-out, a long title"
+    fig = dof_panels_figure(t, {"identified model, free simulation": X, "logged": X}, title)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    box_title = fig._suptitle.get_window_extent(renderer)
+    box_legend = fig.legends[0].get_window_extent(renderer)
+    assert not box_title.overlaps(box_legend)
+    for ax in fig.axes:  # nor any panel
+        assert not ax.get_window_extent(renderer).overlaps(box_legend)
+
+
+def test_comparison_json_names_the_three_figures(tmp_path, model):
+    """comparison.json carries free_run, k_step_ahead and reset_every by name, each with the
+    figures replay_log computed (the same numbers, read back), and the CSVs of both extras."""
+    t = np.arange(0, 3.0, 0.1)
+    rng = np.random.default_rng(3)
+    d = np.column_stack([t, rng.normal(0, 20, (t.size, 6)), np.zeros((t.size, 12))])
+    d[:, 7 + 2] = 5.0  # z = 5 m logged
+    path = write_log(tmp_path / "log.csv", ("t",) + TAUS + STATES, d)
+    res = replay_log(path, model, horizon=0.5, reset_every=1.0)
+    paths = write_replay(res, tmp_path / "out")
+    doc = json.loads(paths["json"].read_text())
+    assert set(doc) >= {"free_run", "k_step_ahead", "reset_every", "definition"}
+    assert set(doc["definition"]) >= {"free_run", "k_step_ahead", "reset_every"}
+    assert doc["k_step_ahead"]["horizon_s"] == 0.5 and doc["k_step_ahead"]["stride"] == 1  # short log: every sample
+    assert doc["k_step_ahead"]["predictions"] == int(np.sum(t + 0.5 <= t[-1] + 1e-9))
+    assert doc["reset_every"]["resets"] == 3  # t = 0, 1, 2 s
+    for name, ref in (("free_run", res.comparison), ("k_step_ahead", res.k_step_ahead["states"]),
+                      ("reset_every", res.reset_every["states"])):
+        assert doc[name]["states"]["z"]["max"] == pytest.approx(ref["z"]["max"], rel=1e-15)
+    table = np.loadtxt(paths["k_step_csv"], delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(table[:, 2:], res.prediction[1])  # exact digits
+    header = paths["csv"].read_text().splitlines()[0].split(",")
+    assert header[13:] == [f"{s}_reset" for s in STATES]

@@ -271,7 +271,7 @@ def test_input_files_lists_every_file_read(tmp_path):
 
 
 @pytest.mark.parametrize("dims, key, text", [
-    ({"controller": {"each": ["mrac", "pid"]}}, "dimensions.controller.each", "one of mrac, nmpc"),
+    ({"controller": {"each": ["mrac", "lqr"]}}, "dimensions.controller.each", "one of mrac, nmpc, pid"),
     ({"sonar_dropout_probability": 1.5}, "dimensions.sonar_dropout_probability", "[0, 1]"),
     ({"parameter_error": {"min": 0.0, "max": 0.99}}, "dimensions.parameter_error.max", "[0, 0.95]"),
 ])

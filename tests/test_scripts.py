@@ -32,6 +32,7 @@ def test_sea_trial_smoke(tmp_path):
 @pytest.mark.parametrize("case", ["thesis", "survey beyond"])
 def test_compare_controllers_smoke(tmp_path, case):
     mod = _load("compare_controllers")
-    assert mod.main(["--out", str(tmp_path), "--no-plots", "--duration", "10", "--cases", case]) == 0
+    assert mod.main(["--out", str(tmp_path), "--no-plots", "--duration", "10", "--cases", case,
+                     "--samples", "0"]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert all(set(v) == {"mrac", "nmpc"} for v in summary.values())
+    assert all(set(v) == {"pid", "mrac", "nmpc"} for v in summary.values())

@@ -385,3 +385,25 @@ def test_update_many_matches_sequential_updates_on_random_tilted_poses(heading, 
     r.update_many(etas, alts, camera, grads)
     assert np.array_equal(r.grid, rasters[0].grid)
     assert r.update_many(np.zeros((0, 6)), [], camera, np.zeros((0, 2))) == 0 and r.n_updates == n
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_moved_rows_keeps_every_pose_within_a_step_of_a_drawn_one(seed):
+    """The coverage drawing rule, checked against its definition on a random walk with slow and fast
+    stretches and NaN altitudes: rows with a NaN altitude are never drawn; every finite row is within one
+    step (per column) of the last drawn row at or before it; every drawn row after the first is more than one
+    step from the previous drawn row (so nothing is drawn twice). Exact comparisons: the rule is a threshold."""
+    from rovctl.mission.simulate import _COVERAGE_STEP, _moved_rows
+
+    rng = np.random.default_rng(seed)
+    n = 5000
+    speed = np.repeat(rng.choice([0.0, 0.002, 0.02, 0.2], size=n // 100), 100)[:, None]
+    poses = np.cumsum(rng.standard_normal((n, 7)) * speed * _COVERAGE_STEP, axis=0)
+    poses[rng.random(n) < 0.05, 6] = np.nan
+    drawn = _moved_rows(poses, _COVERAGE_STEP)
+    finite = np.flatnonzero(np.isfinite(poses[:, 6]))
+    assert np.all(np.isfinite(poses[drawn, 6])) and drawn[0] == finite[0]
+    last = drawn[np.searchsorted(drawn, finite, side="right") - 1]  # the last drawn row at or before each row
+    assert np.all(np.max(np.abs(poses[finite] - poses[last]) / _COVERAGE_STEP, axis=1) <= 1.0)
+    assert np.all(np.max(np.abs(np.diff(poses[drawn], axis=0)) / _COVERAGE_STEP, axis=1) > 1.0)
+    assert 100 < drawn.size < finite.size  # the walk has stretches of both kinds

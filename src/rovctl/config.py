@@ -74,6 +74,9 @@ __all__ = [
     "mapping",
     "path",
     "markdown_tables",
+    "TypedHere",
+    "typed_here",
+    "relative_base",
 ]
 
 
@@ -84,6 +87,31 @@ class _Required:
 
 REQUIRED = _Required()
 """Marker default of a field that must be given."""
+
+
+class TypedHere(str):
+    """A value the user typed where they stand — ``--set KEY=VALUE`` on the command line, a
+    ``set={KEY: VALUE}`` from Python — rather than in a file: as a relative file name it is read from
+    the current working directory, not from the folder of the scenario file it overrides."""
+
+    __slots__ = ()
+
+
+def typed_here(value):
+    """``value`` with every string in it (inside lists and tables too) marked :class:`TypedHere`."""
+    if isinstance(value, str):
+        return TypedHere(value)
+    if isinstance(value, Mapping):
+        return {k: typed_here(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(typed_here(v) for v in value)
+    return value
+
+
+def relative_base(value, base_dir) -> Path:
+    """The folder a relative file name ``value`` is read from: the current working directory for a
+    :class:`TypedHere` value, else ``base_dir`` (the folder of the file that names it)."""
+    return Path.cwd() if isinstance(value, TypedHere) else Path(base_dir)
 
 _KINDS = ("number", "integer", "boolean", "string", "choice", "vector", "matrix", "list", "table", "map", "path",
           "any")
@@ -206,7 +234,7 @@ class Field:
                 raise InputError(f"must be a file name, got {v!r}", src, key)
             p = Path(v).expanduser()
             if not p.is_absolute():
-                p = Path(base_dir if base_dir is not None else Path(str(src)).parent) / p
+                p = relative_base(v, base_dir if base_dir is not None else Path(str(src)).parent) / p
             p = p.absolute()
             if self.must_exist and not p.is_file():
                 if p.is_dir():
@@ -428,7 +456,8 @@ def mapping(item: Field | None = None, default=None, doc="", *, keys: Iterable[s
 
 
 def path(default=REQUIRED, doc="", *, must_exist=True, **kw) -> Field:
-    """A file name, relative to the folder of the file that names it; parsed and dumped absolute."""
+    """A file name, relative to the folder of the file that names it (to the current working
+    directory when typed on the command line: :class:`TypedHere`); parsed and dumped absolute."""
     return Field("path", default, doc, must_exist=must_exist, **kw)
 
 

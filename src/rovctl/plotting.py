@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 from .io import atomic_write
 from .vessel.params import DOF_NAMES, ETA_NAMES, NU_NAMES
 
-__all__ = ["plot_dof_panels", "dof_panels_figure", "figure_png_bytes", "save_figure", "literal"]
+__all__ = ["plot_dof_panels", "dof_panels_figure", "figure_png_bytes", "save_figure", "literal", "plot_sampled"]
 
 
 def literal(text) -> str:
@@ -29,9 +29,25 @@ def literal(text) -> str:
     return text.replace("$", r"\$")
 
 
-#: states whose unit is rad (η angles) or rad/s (ν rates); plotted in degrees
-_ANGLE_STATES = frozenset({3, 4, 5, 9, 10, 11})
-_UNITS = ("m", "m", "m", "deg", "deg", "deg", "m/s", "m/s", "m/s", "deg/s", "deg/s", "deg/s")
+#: the run plots' convention (rovctl.mission.report): SI units, angles in rad, rates in rad/s, "name [unit]"
+_UNITS = ("m", "m", "m", "rad", "rad", "rad", "m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s")
+
+
+def plot_sampled(ax, t, y, *args, **kwargs):
+    """Plot the samples of ``y`` that have a value (finite), joined: a quantity logged on some rows
+    only (an NMPC's solve time at its own rate, NaN in between) would otherwise draw nothing, every
+    NaN breaking the line. Returns what ``ax.plot`` returns.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+    t, y : array_like, shape (n,)
+    *args, **kwargs
+        Passed to ``ax.plot`` (format, label, …).
+    """
+    t, y = np.asarray(t, dtype=float).ravel(), np.asarray(y, dtype=float).ravel()
+    keep = np.isfinite(y)
+    return ax.plot(t[keep], y[keep], *args, **kwargs)
 
 
 def _as_series(t, value):
@@ -47,7 +63,7 @@ def _as_series(t, value):
     return ts, X
 
 
-def dof_panels_figure(t, series: Mapping[str, object], title: str = "") -> Figure:
+def dof_panels_figure(t, series: Mapping[str, object], title: str = "", yscale: str = "linear") -> Figure:
     """A 6 × 2 grid: per DOF (rows) its position or angle (left) and its velocity (right).
 
     Parameters
@@ -60,38 +76,44 @@ def dof_panels_figure(t, series: Mapping[str, object], title: str = "") -> Figur
         not drawn. The first series is drawn solid, later ones dashed, so a simulated series
         given first stays visible over a logged one.
     title : str
+    yscale : {"linear", "log"}
+        The panels' vertical scale ("log" for magnitudes of errors spanning many decades; values
+        that are not positive are left out by matplotlib).
 
     Returns
     -------
     matplotlib.figure.Figure
-        Angles and angular rates are shown in degrees.
+        In the run plots' units (:mod:`rovctl.mission.report`): m, rad, m/s, rad/s.
     """
     fig = Figure(figsize=(11, 13), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(6, 2, sharex=True)
     styles = ("-", "--", ":", "-.")
+    positive = np.zeros(12, dtype=bool)  # a log scale needs a positive value to show
     for k, (label, value) in enumerate(series.items()):
         ts, X = _as_series(t, value)
         for col in range(12):
             y = X[:, col]
             if not np.any(np.isfinite(y)):
                 continue
-            if col in _ANGLE_STATES:
-                y = np.degrees(y)
+            positive[col] |= bool(np.any(y[np.isfinite(y)] > 0))
             ax = axes[col % 6, col // 6]
             ax.plot(ts, y, styles[k % len(styles)], lw=1.2 if k == 0 else 1.0, label=label)
     for col in range(12):
         ax = axes[col % 6, col // 6]
         name = (ETA_NAMES + NU_NAMES)[col]
-        ax.set_ylabel(f"{name} ({_UNITS[col]})")
+        ax.set_ylabel(f"{name} [{_UNITS[col]}]")
+        if yscale != "linear" and positive[col]:  # an all-zero panel (an exact replay) stays linear
+            ax.set_yscale(yscale)
         ax.grid(True, alpha=0.3)
         if col < 6:
             ax.set_title(DOF_NAMES[col], fontsize=9, loc="left")
-    axes[-1, 0].set_xlabel("t (s)")
-    axes[-1, 1].set_xlabel("t (s)")
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 1].set_xlabel("t [s]")
     handles, labels = axes[0, 0].get_legend_handles_labels()
     if handles:
-        fig.legend(handles, labels, loc="outside upper right", ncols=len(labels))
+        # below the panels: at the top it would share the title's line and cover a long title
+        fig.legend(handles, labels, loc="outside lower center", ncols=len(labels))
     if title:
         fig.suptitle(title)
     return fig

@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..vessel.params import TAU_NAMES
 from .thrusters import parse_vector
 
 
@@ -48,24 +47,10 @@ def _parse_mapping(text: str) -> dict:
     return out
 
 
-def _read_taus(path: Path) -> np.ndarray:
-    from ..io import read_csv_table
-
-    header, data = read_csv_table(path)
-    missing = [c for c in TAU_NAMES if c not in header]
-    if missing:
-        raise InputError(f"missing column(s) {', '.join(missing)} (need {', '.join(TAU_NAMES)})", path, "row 1")
-    taus = data[:, [header.index(c) for c in TAU_NAMES]]
-    bad = np.argwhere(~np.isfinite(taus))
-    if bad.size:
-        i, j = bad[0]
-        raise InputError(f"column {TAU_NAMES[j]!r} is empty or not finite", path, f"row {i + 2}")
-    return taus
-
-
 def run(args) -> int:
     from .. import load_vessel
-    from ..control.allocation import METHODS, make_allocator
+    from ..control.allocation import (METHODS, allocation_document, allocation_table, make_allocator,
+                                     read_demands)
     from ..io import check_input_file, check_output_file, to_jsonable, write_csv
 
     if args.out is not None:
@@ -88,27 +73,16 @@ def run(args) -> int:
                                  key="--mapping")
     alloc = make_allocator(params, args.method, failed=failed, mapping=mapping or None)
     single = args.tau is not None
-    taus = parse_vector(args.tau, 6, "--tau")[None, :] if single else _read_taus(args.tau_csv)
+    taus = parse_vector(args.tau, 6, "--tau")[None, :] if single else read_demands(args.tau_csv)
     results = [alloc.allocate(t) for t in taus]
     names = list(alloc.thruster_names)
     if args.out is not None:
-        cols = (list(TAU_NAMES) + [f"u_{n}" for n in names] + [f"rpm_{n}" for n in names]
-                + [f"{c}_achieved" for c in TAU_NAMES] + [f"{c}_unallocated" for c in TAU_NAMES]
-                + [f"saturated_{n}" for n in names] + ["beyond_reach"])
-        rows = [np.concatenate([r.tau_demand, r.u, r.rpm, r.tau_achieved, r.tau_unallocated, r.saturated.astype(float),
-                                [float(r.beyond_reach)]])
-                for r in results]
-        write_csv(args.out, cols, np.array(rows))
+        cols, rows = allocation_table(results, names)
+        write_csv(args.out, cols, rows)
         print(f"{args.out}: {len(rows)} allocations ({alloc.method})")
         return 0
     if args.json:
-        keys = ("u", "rpm", "tau_achieved", "tau_unallocated", "saturated")
-        doc = {"thrusters": names, "method": alloc.method}
-        for k in keys:
-            vals = [getattr(r, k).tolist() for r in results]
-            doc[k] = vals[0] if single else vals
-        doc["fallback"] = results[0].fallback if single else [r.fallback for r in results]
-        doc["beyond_reach"] = results[0].beyond_reach if single else [r.beyond_reach for r in results]
+        doc = allocation_document(results, names, alloc.method, single)
         print(json.dumps(to_jsonable(doc), indent=2))
         return 0
     for r in results:

@@ -8,7 +8,7 @@ from pathlib import Path
 from ..errors import InputError
 from .run import parse_overrides, report_verdict, warn_line
 
-_CONTROLLERS = ("mrac", "nmpc")
+_CONTROLLERS = ("mrac", "nmpc", "pid")
 
 
 def register(sub, summary: str) -> None:
@@ -19,7 +19,12 @@ def register(sub, summary: str) -> None:
         "folders), DIR/comparison.json (metrics keyed by controller) and overlay plots in DIR/plots/.",
     )
     p.add_argument("scenario", type=Path)
-    p.add_argument("--controllers", default="mrac,nmpc", help="comma-separated list (default mrac,nmpc)")
+    p.add_argument("--controllers", default="mrac,nmpc",
+                   help="comma-separated list of mrac, nmpc, pid (the fixed-gain baseline); default mrac,nmpc")
+    p.add_argument("--pid-gains", choices=("mrac", "scenario"), default="mrac",
+                   help="mrac (default): the baseline flies the MRAC's designed error dynamics (ω = √K_p, "
+                   "ζ = K_d/(2√K_p)) unless [controller.pid] sets its gains; scenario: its own or the vessel's "
+                   "automatic gains")
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     p.add_argument("--no-plots", action="store_true",
@@ -41,12 +46,17 @@ def run(args) -> int:
 
     check_output_dir(args.out, "--out")
     summary = compare(args.scenario, names, args.out, overrides=parse_overrides(args.set),
-                      progress=not args.quiet, plots=not args.no_plots, warn=warn_line(args.command))
+                      progress=not args.quiet, plots=not args.no_plots, warn=warn_line(args.command),
+                      pid_gains=args.pid_gains)
     if not args.quiet:
         keys = ("rms_position_error_m", "max_position_error_m", "rms_heading_error_rad", "waypoints_reached",
                 "saturation_fraction", "solve_time_median_ms", "solve_time_max_ms", "solver_failures",
-                "cross_track_rms_m", "altitude_rms_error_m", "coverage_fraction")
-        print(json.dumps({c: {k: m.get(k) for k in keys if k in m} for c, m in summary.items()}, indent=2))
+                "cross_track_rms_m", "altitude_rms_error_m", "coverage_fraction", "thrust_effort_Ns")
+        from ..io import to_jsonable
+
+        # as comparison.json has them: a figure that is not a number (NaN) is null, never a bare NaN
+        print(json.dumps(to_jsonable({c: {k: m.get(k) for k in keys if k in m} for c, m in summary.items()}),
+                         indent=2, allow_nan=False))
         print(f"results: {args.out}")
     for c, m in summary.items():
         report_verdict(args.command, c, m)

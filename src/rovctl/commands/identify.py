@@ -1,4 +1,5 @@
-"""``rovctl identify``: estimate θ from a log by regularised least squares on the regressor Φ."""
+"""``rovctl identify``: estimate θ from a log, by equation error (regularised least squares on the regressor Φ,
+the default) or by output error (multiple shooting of the model's own RK4, initialised by the former)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,10 @@ def register(sub, summary: str) -> None:
         "identify",
         help=summary,
         description="Estimate θ by ridge-regularised least squares on the regressor Φ (τ = Φ(η, ν, ν̇) θ) with "
-        "smoothed derivatives; parameters the log does not excite keep the model file's values. Writes "
+        "smoothed derivatives (--method equation-error, the default), or by output error: the model's own RK4 "
+        "simulation fitted to the logged states by multiple shooting, started from the equation-error estimate "
+        "(--method output-error; docs/identification.md); parameters the log does not excite keep the model "
+        "file's values. Writes "
         "DIR/model.toml (the vessel file with the identified values), DIR/identification.json (per θ: "
         "estimate, std_error, relative_change, excited; holdout_nrmse per logged state; the method) and "
         "DIR/identification.png (free simulation over logged motion on the hold-out).",
@@ -29,6 +33,12 @@ def register(sub, summary: str) -> None:
     p.add_argument("--excitation-threshold", type=float, default=0.05,
                    help="largest relative standard error of an estimated parameter (default 0.05)")
     p.add_argument("--input", default="auto", choices=["auto", "tau", "rpm"], help="which input columns to use")
+    p.add_argument("--method", default="equation-error", choices=["equation-error", "output-error"],
+                   help="estimator (default equation-error; output-error starts from it)")
+    p.add_argument("--segment", type=int, default=10, metavar="SAMPLES",
+                   help="output error: samples per shooting segment (default 10)")
+    p.add_argument("--max-step", type=float, default=0.05, metavar="SECONDS",
+                   help="output error: largest RK4 substep, s (default 0.05)")
     p.set_defaults(func=run)
 
 
@@ -41,8 +51,9 @@ def identify(*args, **kwargs):
 
 def run(args) -> int:
     from .. import load_model
+    from ..errors import InputError
     from ..io import check_input_file, check_output_dir, read_csv_table
-    from ..studies.identify import vessel_document, write_identification
+    from ..studies.identify import identification_header, vessel_document, write_identification
 
     check_output_dir(args.out, "--out")  # before any work
     check_input_file(args.log)
@@ -50,24 +61,24 @@ def run(args) -> int:
     # the vessel file with its `extends` chain resolved: the identified model.toml stands alone
     document = vessel_document(args.model)
     columns, data = read_csv_table(args.log)
-    result = identify(
-        columns, data, model,
-        holdout=args.holdout,
-        regularisation=args.regularisation,
-        window=args.window,
-        polyorder=args.polyorder,
-        excitation_threshold=args.excitation_threshold,
-        inputs=args.input,
-        source=str(args.log),
-    )
+    options = dict(holdout=args.holdout, regularisation=args.regularisation, window=args.window,
+                   polyorder=args.polyorder, excitation_threshold=args.excitation_threshold, inputs=args.input,
+                   source=str(args.log))
+    if args.method == "output-error":
+        from ..studies.output_error import identify_output_error
+
+        if args.segment < 1:
+            raise InputError(f"must be an integer ≥ 1, got {args.segment}", key="--segment")
+        result = identify_output_error(columns, data, model, segment=args.segment, max_step=args.max_step, **options)
+    else:
+        result = identify(columns, data, model, **options)
     fixed = [n for n, e in zip(result.names, result.excited) if not e]
-    header = (
-        f"Identified by `rovctl identify {args.log.name}` from the vessel file {args.model}.\n"
-        f"{len(result.names) - len(fixed)} of {len(result.names)} parameters estimated; "
-        f"not excited by the log (kept from the vessel file): {', '.join(fixed) or 'none'}.\n"
-        "Details in identification.json beside this file."
-    )
+    header = identification_header(result, args.log, args.model)
     paths = write_identification(result, args.out, model, document, header)
+    consistency = result.settings.get("consistency")
+    if consistency is not None and not consistency["consistent"]:
+        print("warning: the output-error residuals are not consistent with the log's noise (identification.json, "
+              "method.consistency): the model does not explain the log down to its noise")
     print(f"estimated {len(result.names) - len(fixed)} of {len(result.names)} parameters; "
           f"not excited: {', '.join(fixed) or 'none'}")
     print("holdout NRMSE: " + ", ".join(f"{k} {v:.3g}" for k, v in result.holdout_nrmse.items()))

@@ -23,7 +23,7 @@ def register(sub, summary: str) -> None:
 
 def add_run_arguments(p) -> None:
     p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument("--controller", choices=["mrac", "nmpc"], help="override the scenario's controller")
+    p.add_argument("--controller", choices=["mrac", "nmpc", "pid"], help="override the scenario's controller")
     p.add_argument("--save-theta", type=Path, metavar="FILE", help="write the final θ̂ by name (MRAC)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario key, e.g. --set scenario.duration=60 (value in TOML syntax)")
@@ -37,10 +37,15 @@ def add_run_arguments(p) -> None:
 
 
 def parse_overrides(items, controller=None) -> dict:
-    """``--set a.b=VALUE`` items as a nested dict (VALUE parsed as TOML, else a string)."""
-    from ..io import tomllib
+    """``--set a.b=VALUE`` items as a nested dict (VALUE parsed as TOML, else a string).
 
-    over: dict = {}
+    The dotted keys are read by :func:`rovctl.mission.scenario.dotted_overrides`, the same function that
+    reads ``rovctl.run(scenario, set={"a.b": value})``; ``controller`` is ``--controller``.
+    """
+    from ..io import tomllib
+    from ..mission.scenario import dotted_overrides
+
+    pairs = []
     for item in items:
         if "=" not in item:
             raise InputError(f"--set needs KEY=VALUE, got {item!r}", key="--set")
@@ -49,23 +54,10 @@ def parse_overrides(items, controller=None) -> dict:
             val = tomllib.loads(f"v = {value}")["v"]
         except tomllib.TOMLDecodeError:
             val = value
-        node = over
-        parts = key.strip().split(".")
-        if not all(parts):
-            raise InputError(f"bad key {key!r}", key="--set")
-        for i, part in enumerate(parts[:-1]):
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise InputError(f"{'.'.join(parts[:i + 1])} was set to a value by an earlier --set, so "
-                                 f"{key.strip()!r} cannot set a key inside it", key="--set")
-        if isinstance(val, dict) and isinstance(node.get(parts[-1]), dict):
-            from ..mission.scenario import merge
-
-            val = merge(node[parts[-1]], val)  # a table merges with earlier --set keys inside it
-        node[parts[-1]] = val
+        pairs.append((key, val))
     if controller:
-        over.setdefault("controller", {})["type"] = controller
-    return over
+        pairs.append(("controller.type", controller))
+    return dotted_overrides(pairs, key="--set")
 
 
 def warn_line(command: str):
@@ -80,7 +72,7 @@ def report_verdict(command: str, name, metrics: dict) -> None:
 
 
 def run(args) -> int:
-    from ..io import check_output_dir, check_output_file
+    from ..io import check_output_dir, check_output_file, to_jsonable
     from ..mission.simulate import run, write_run
     from ..mission.scenario import load_scenario
 
@@ -100,8 +92,8 @@ def run(args) -> int:
     res = run(scenario, progress=not args.quiet, engine=args.engine, warn=warn_line(args.command))
     write_run(res, args.out, plots=not args.no_plots, save_theta=args.save_theta)
     if not args.quiet:
-        print(json.dumps({k: v for k, v in res.metrics.items() if not isinstance(v, (dict, list))}, indent=2,
-                         default=str))
+        print(json.dumps(to_jsonable({k: v for k, v in res.metrics.items() if not isinstance(v, (dict, list))}),
+                         indent=2, default=str))  # NaN as null, as metrics.json has it
         print(f"results: {args.out}")
     report_verdict(args.command, scenario.name, res.metrics)
     return 0

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Mapping
 
 import casadi as ca
@@ -57,8 +58,10 @@ from ..vessel.params import DOF_NAMES, VesselParameters
 from ..vessel.thrusters import (
     REDUCED_DOFS,
     force_bounds,
+    force_to_command,
     lumped_configuration,
     mapping_coefficients,
+    neutral_command,
     thrust_configuration,
     thruster_index,
     validate_mapping,
@@ -80,6 +83,9 @@ __all__ = [
     "PinvAllocator",
     "QPAllocator",
     "make_allocator",
+    "allocation_table",
+    "allocation_document",
+    "read_demands",
     "allocation_step_function",
     "weighted_pseudo_inverse",
 ]
@@ -589,11 +595,7 @@ class Allocator:
         self._h_true = (hf, hr - hf)
         self._rate_limited = bool(np.any(np.isfinite(self.rate_limit)))
         self.max_iter = int(max_iter)
-        self.function = allocation_step_function(T, self._u_min_nominal, self._u_max_nominal, self.weights,
-                                                 self.dof_weights, method=self.method,
-                                                 thesis_gain=self._thesis_gain(), max_iter=self.max_iter,
-                                                 name=f"allocation_{self.method}")
-        self._call = self.function  # the CasADi VM until compile()
+        self._call = None  # the CasADi VM (self.function) until compile()
         self._zeros = np.zeros(self.n)
         self._no_rate = np.full(self.n, np.inf)
         self.u_last: np.ndarray | None = None
@@ -606,6 +608,14 @@ class Allocator:
     def _thesis_gain(self):  # overridden by the thesis method
         return None
 
+    @cached_property
+    def function(self) -> ca.Function:
+        """:func:`allocation_step_function` of this allocator (built on first use: a cached compiled loop
+        never needs the graph)."""
+        return allocation_step_function(self.T, self._u_min_nominal, self._u_max_nominal, self.weights,
+                                        self.dof_weights, method=self.method, thesis_gain=self._thesis_gain(),
+                                        max_iter=self.max_iter, name=f"allocation_{self.method}")
+
     def compile(self) -> "Allocator":
         """Call :attr:`function` as compiled C from now on (cached by its source; a few seconds once).
 
@@ -614,7 +624,7 @@ class Allocator:
         """
         from ..vessel.codegen import NativeFunction, compile_functions
 
-        if self._call is self.function:
+        if self._call is None:
             so = compile_functions([self.function], f"rovctl_{self.function.name()}")
             self._call = NativeFunction(so, self.function)
         return self
@@ -687,7 +697,7 @@ class Allocator:
             du = self.rate_box(dt)
         else:
             prev, du = self._zeros, self._no_rate
-        u, fallback, residual, beyond = self._call(tau, prev, self.failed_mask, du)
+        u, fallback, residual, beyond = (self._call or self.function)(tau, prev, self.failed_mask, du)
         u = np.array(u, dtype=float).ravel()  # a copy: a compiled call returns views of its buffers
         self.u_last = u
         fallback = bool(np.array(fallback, dtype=float).ravel()[0] > 0.5)
@@ -700,16 +710,24 @@ class Allocator:
                                    residual=float(np.array(residual, dtype=float).ravel()[0]))
 
     def _result(self, tau, u, lo, hi, rate_on, status, fallback, iters) -> AllocationResult:
-        # force_to_rpm / rpm_to_force inlined with precomputed coefficients: this runs every call
-        # and numpy's per-operation cost (≈ 1–2 µs) dominates for n = 5
-        hf, dh = self._h_cmd
-        rpm = np.copysign((hf + (u < 0) * dh) * np.sqrt(np.abs(u)), u)
-        if self.mapping:
+        if self.params.thrust_map != "sqrt":
+            # a chart (PWM µs) or linear (V) command, one map for every thruster: the command is the map's
+            # inverse of u, so it delivers u; a failed thruster gets the neutral command
+            rpm = force_to_command(self.params, u)
+            rpm[self._failed_mask] = neutral_command(self.params)
+            u_del = u
+        elif self.mapping:
+            # force_to_rpm / rpm_to_force inlined with precomputed coefficients: this runs every call
+            # and numpy's per-operation cost (≈ 1–2 µs) dominates for n = 5
+            hf, dh = self._h_cmd
+            rpm = np.copysign((hf + (u < 0) * dh) * np.sqrt(np.abs(u)), u)
             np.clip(rpm, -self.params.rpm_max, self.params.rpm_max, out=rpm)
             hf_t, dh_t = self._h_true
             u_del = np.copysign((rpm / (hf_t + (rpm < 0) * dh_t)) ** 2, rpm)
             u_del[self._failed_mask] = 0.0
         else:
+            hf, dh = self._h_cmd
+            rpm = np.copysign((hf + (u < 0) * dh) * np.sqrt(np.abs(u)), u)
             u_del = u  # failed thrusters are already at their zero bounds
         tau_ach = self.T @ u_del
         sat = (u >= self._sat_hi) | (u <= self._sat_lo)
@@ -803,3 +821,66 @@ def make_allocator(params: VesselParameters, method="qp", weights=None, dof_weig
         raise InputError(f"unknown solver options {unknown} (max_iter)", key="method")
     return _CLASSES[method](params, weights=weights, dof_weights=dof_weights, failed=failed, rate_limit=rate_limit,
                             mapping=mapping, dt=dt, **solver_options)
+
+
+def allocation_table(results, names) -> tuple[list[str], np.ndarray]:
+    """Allocations as a labelled table (``rovctl allocate --out OUT.csv``; one row per demand).
+
+    Parameters
+    ----------
+    results : sequence of AllocationResult
+    names : sequence of str
+        Thruster names, in the allocator's order.
+
+    Returns
+    -------
+    columns : list of str
+        ``tau_X … tau_N``, ``u_<thruster>`` (N), ``rpm_<thruster>``, ``tau_*_achieved``, ``tau_*_unallocated``,
+        ``saturated_<thruster>`` (0/1), ``beyond_reach`` (0/1).
+    rows : ndarray, shape (len(results), len(columns))
+    """
+    from ..vessel.params import TAU_NAMES
+
+    cols = (list(TAU_NAMES) + [f"u_{n}" for n in names] + [f"rpm_{n}" for n in names]
+            + [f"{c}_achieved" for c in TAU_NAMES] + [f"{c}_unallocated" for c in TAU_NAMES]
+            + [f"saturated_{n}" for n in names] + ["beyond_reach"])
+    rows = [np.concatenate([r.tau_demand, r.u, r.rpm, r.tau_achieved, r.tau_unallocated, r.saturated.astype(float),
+                            [float(r.beyond_reach)]])
+            for r in results]
+    return cols, np.array(rows).reshape(len(rows), len(cols))
+
+
+def allocation_document(results, names, method: str, single: bool) -> dict:
+    """Allocations as ``rovctl allocate --json`` prints them: ``thrusters``, ``method``, ``u`` (N), ``rpm``,
+    ``tau_achieved``, ``tau_unallocated``, ``saturated``, ``fallback``, ``beyond_reach`` — each a value of the one
+    demand (``single``) or a list over the demands."""
+    doc = {"thrusters": list(names), "method": method}
+    for k in ("u", "rpm", "tau_achieved", "tau_unallocated", "saturated"):
+        vals = [getattr(r, k).tolist() for r in results]
+        doc[k] = vals[0] if single else vals
+    doc["fallback"] = results[0].fallback if single else [r.fallback for r in results]
+    doc["beyond_reach"] = results[0].beyond_reach if single else [r.beyond_reach for r in results]
+    return doc
+
+
+def read_demands(path) -> np.ndarray:
+    """The demands of a CSV with columns ``tau_X … tau_N`` (``rovctl allocate --tau-csv``), shape (m, 6).
+
+    Raises
+    ------
+    InputError
+        A missing column, or an empty or non-finite value (naming its row).
+    """
+    from ..io import read_csv_table
+    from ..vessel.params import TAU_NAMES
+
+    header, data = read_csv_table(path)
+    missing = [c for c in TAU_NAMES if c not in header]
+    if missing:
+        raise InputError(f"missing column(s) {', '.join(missing)} (need {', '.join(TAU_NAMES)})", path, "row 1")
+    taus = data[:, [header.index(c) for c in TAU_NAMES]]
+    bad = np.argwhere(~np.isfinite(taus))
+    if bad.size:
+        i, j = bad[0]
+        raise InputError(f"column {TAU_NAMES[j]!r} is empty or not finite", path, f"row {i + 2}")
+    return taus

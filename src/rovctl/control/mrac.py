@@ -29,6 +29,7 @@ The whole step — errors, commanded acceleration, J̇ν, Φ, τ, the adaptation
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import casadi as ca
@@ -282,7 +283,6 @@ class MRAC:
         self.gains = np.concatenate([config.K_p, config.K_d, config.lambda_0, config.controlled.astype(float)])
         self.theta_0 = th0.copy()
         self.theta_hat = th0.copy()
-        self._fn = mrac_step_function(model)
         self._native = None
         if native:
             so = compile_functions([self._fn], "rovctl_mrac")
@@ -291,6 +291,15 @@ class MRAC:
         self.info = {"adapting": 0.0, "s_norm": 0.0}
 
     underactuated = False
+
+    @cached_property
+    def _fn(self) -> ca.Function:  # built on first use: a cached compiled loop never needs the graph
+        return mrac_step_function(self.model)
+
+    @property
+    def function(self) -> ca.Function:
+        """The law, :func:`mrac_step_function` of the controller's model."""
+        return self._fn
 
     def _constants(self):
         c = self.config

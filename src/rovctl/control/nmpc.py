@@ -6,7 +6,7 @@ dt, solved every sample from the measured state x̂:
     min   Σ_{k=0}^{N-1} ½‖x_k − x_r,k‖²_Q + ½‖u_k − u_r,k‖²_R + ½‖u_k − u_{k−1}‖²_S
           + ½‖x_N − x_r,N‖²_P
     s.t.  x_0 = x̂,   u_{−1} = u_applied (the input applied at the previous sample)
-          x_{k+1} = F(x_k, u_k)          F: one RK4 step of ẋ = f(x, T u)  (model.dynamics)
+          x_{k+1} = F(x_k, u_k, d̂)       F: one RK4 step of ẋ = f(x, T u, d̂)  (model.dynamics_env)
           u_min ≤ u_k ≤ u_max            asymmetric bounds from the rpm limit (force_bounds)
           |u_k − u_{k−1}| ≤ ρ dt         optional thruster rate limits ρ (N/s)
 
@@ -26,6 +26,26 @@ dt, solved every sample from the measured state x̂:
   u_k − u_{k−1}; to keep the stage-wise structure that HPIPM needs, the previous input is then
   carried as five extra states, z_k = [x_k; u_{k−1}], z_{k+1} = [F(x_k, u_k); u_k], and the rate
   limits are stage constraints. The first form keeps 12 states per stage and is ≈ 2.5× faster.
+* Offset-free tracking (Pannocchia & Rawlings 2003; Maeder, Borrelli & Morari 2009): d̂ ∈ ℝ⁶ is a
+  body-frame force estimate, a parameter held constant over the horizon, entering the prediction as
+  the model's external force (``dynamics_env(x, τ, θ, 0, d̂)``) and the steady-state target
+  (η_s, ν_s, u_r) of every stage: u_r,k = T_W⁺(τ_ff,k − d̂) with the roll and pitch at which the
+  restoring moment balances that thrust (:meth:`NMPCController._steady_target`). It comes from the EKF's bias states when the scenario runs the observer
+  (:meth:`NMPCController.set_disturbance`), otherwise from the controller's own estimator on the
+  states it is given (``[disturbance] model = "force"``, :func:`disturbance_step_function`):
+
+      d̂⁺ = d̂ + α G⁺ (ν − F_ν(x₋, u₋, d̂)),   G = ∂F_ν/∂d (≈ dt M⁻¹),   α = 1 − exp(−dt / T_d)
+
+  the one-step prediction error of the same F mapped back to a force and low-passed with time
+  constant T_d (a discrete generalised-momentum observer). In steady state the prediction error is
+  zero, so the model with d̂ reproduces the plant and x = x_r, u = u_r is its equilibrium: no offset
+  from a constant current, force or parameter error (docs/nmpc.md).
+* Underactuated (:meth:`NMPCController.set_underactuated`: the lateral thruster failed, or the AUV
+  layout): the guidance is integral LOS, whose η_d[:2] is the vehicle's projection on the path and
+  whose ν_d has no sway (``rovctl.guidance.los.IntegralLOSGuidance``); the weights on x, y and v are
+  zero (a parameter of the QP), so the cross-track error is corrected by ILOS through ψ_d alone,
+  and the terminal P is the DARE of the system without x, y and with no weight on v. The target
+  keeps the guidance's attitude and d̂ is not used (ILOS's integral is the path's integral action).
 * P is the solution of the discrete algebraic Riccati equation of the model linearised at a hover
   point (``terminal = "dare"``; exact LQR tail for the linearised model) or a multiple of Q. The
   DARE is solved at the heading ψ_lin of the linearisation point and rotated to the reference
@@ -41,9 +61,12 @@ Solvers
     quadratic in w, so the Gauss–Newton Hessian is the exact Hessian of the cost (the dynamics'
     curvature is what is neglected). Variables are ordered [z_0 u_0 z_1 u_1 … z_N] and the
     constraints [gap_0 rate_0 gap_1 rate_1 …] with gap_k = F(z_k, u_k) − z_{k+1} linearised, as
-    HPIPM needs; z_0 is fixed to the measurement by its bounds. The QP's cost is scaled so that its
-    gradient is at most 1 (HPIPM's tolerances are absolute), and the step form keeps it well
-    conditioned at any absolute position (e.g. UTM coordinates). ``max_iter`` > 1 repeats the
+    HPIPM needs; z_0 is fixed to the measurement by its bounds. The QP is solved in the problem's
+    own units (the weights make a 0.1 m error cost as much as a 100 N thrust deviation, see
+    mpc/default.toml); it is not rescaled by its gradient: dividing the cost by ‖∇J‖∞ ≈ 5·10⁴ at
+    the start of a survey made the effort block of the Hessian ≈ 2·10⁻⁸ and HPIPM stalled at its
+    iteration limit (the 1–3 failures per survey run of issue #11). The step form keeps the QP
+    well conditioned at any absolute position (e.g. UTM coordinates). ``max_iter`` > 1 repeats the
     linearise-and-solve step (a full-step Gauss–Newton SQP). After a failed solve the next
     linearisation is along a simulation of the shifted inputs from the measured state, not along
     the (possibly unconverged) shifted states. QP solvers: HPIPM (default) or any
@@ -74,7 +97,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from ..config import Field, Schema, boolean, choice, integer, number, table, vector
+from ..config import Field, Schema, boolean, choice, integer, list_of, number, table, vector
 from ..errors import InputError
 from ..vessel.integrators import rk4_step
 from ..io import read_toml
@@ -82,7 +105,8 @@ from ..vessel.params import TAU_NAMES
 from ..vessel.thrusters import force_bounds, thrust_configuration
 from ..vessel.model import wrap_angle
 
-__all__ = ["NMPC_SCHEMA", "NMPCConfig", "NMPCController", "dare_terminal_cost", "linear_discretisation"]
+__all__ = ["NMPC_SCHEMA", "NMPCConfig", "NMPCController", "dare_terminal_cost", "disturbance_step_function",
+           "linear_discretisation"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -93,6 +117,10 @@ def _hpipm_options(tol: float) -> dict:
     return {"mode": "speed", "iter_max": 100, "res_g_max": tol, "res_b_max": tol, "res_d_max": tol,
             "res_m_max": tol}
 QP_SOLVERS = ("hpipm", "osqp", "qpoases", "qrqp")
+#: names of the DOFs of the disturbance estimate, in τ order
+DOF_NAMES = ("X", "Y", "Z", "K", "M", "N")
+#: weights of the DOFs X, Y, Z, K, M, N in the least-squares thrust target u_r = T_W⁺ (τ_ff − d̂)
+_TARGET_WEIGHT = (1.0, 1.0, 1.0, 1e-3, 1e-3, 1.0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -135,12 +163,19 @@ class NMPCConfig:
     tol : float
         Convergence tolerance of IPOPT / sqpmethod.
     qp_tol : float
-        Tolerance of the QP solver on its residuals, relative: the QP's cost is scaled so that its
-        gradient at the linearisation point is at most 1 in magnitude.
+        Tolerance of the QP solver on its residuals (HPIPM: stationarity, equality, inequality,
+        complementarity), in the cost's own units (see the module docstring).
     compile : bool
         Compile the RTI preparation function to C (cached).
     rate_limit : None, "vessel" or tuple of 5 float
         Thruster rate limits ρ, N/s: none, the vessel file's ``rate_limit`` per thruster, or given.
+    disturbance : {"force", "none"}
+        ``"force"``: a body-frame force estimate d̂ in the prediction and the target (offset-free
+        NMPC); ``"none"``: the nominal model alone (a steady offset τ_d/D under a constant force).
+    disturbance_time_constant : float
+        T_d of the controller's own disturbance estimator, s.
+    disturbance_dofs : tuple of str
+        DOFs of d̂, a subset of X, Y, Z, K, M, N in τ order.
     source : str
         Where the configuration came from (for error messages).
     """
@@ -162,6 +197,9 @@ class NMPCConfig:
     qp_tol: float = 1e-6
     compile: bool = False
     rate_limit: object = None
+    disturbance: str = "force"
+    disturbance_time_constant: float = 1.0
+    disturbance_dofs: tuple = DOF_NAMES
     source: str = field(default="<defaults>", compare=False)
 
     # ---- construction ---------------------------------------------------------------------
@@ -176,6 +214,10 @@ class NMPCConfig:
         if not isinstance(d, Mapping):
             raise InputError("expected a table", source)
         cfg = cls(**NMPC_SCHEMA.parse(d, source), source=str(source))
+        order = [DOF_NAMES.index(n) for n in cfg.disturbance_dofs]
+        if not order or order != sorted(set(order)):
+            raise InputError("must be distinct, non-empty and in τ order X, Y, Z, K, M, N", source,
+                             "disturbance.dofs")
         if not ca.has_conic(cfg.qp_solver):
             raise InputError(f"this CasADi build has no {cfg.qp_solver!r} plugin", source, "solver.qp")
         return cfg
@@ -247,6 +289,15 @@ NMPC_SCHEMA = Schema("", {
         "rate_limit": Field("any", None, 'thruster rate limits: "none", "vessel" or 5 positive numbers',
                             unit="N/s", parser=_rate_limit, text='`"none"`, `"vessel"` or 5 numbers > 0'),
     }, doc="constraints"), flatten=True),
+    "disturbance": table(Schema("disturbance", {
+        "model": choice(("force", "none"), "force",
+                        "a body-frame force estimate held over the horizon (offset-free), or none",
+                        attr="disturbance"),
+        "time_constant": number(1.0, "T_d of the controller's disturbance estimator (used without the observer)",
+                                unit="s", gt=0.0, attr="disturbance_time_constant"),
+        "dofs": list_of(choice(DOF_NAMES), list(DOF_NAMES), "DOFs of the force estimate, in τ order",
+                        attr="disturbance_dofs", convert=tuple),
+    }, doc="disturbance model (Pannocchia & Rawlings 2003)"), flatten=True),
 }, doc="an NMPC set-up (mpc/*.toml)")
 """The NMPC set-up file, declared once: parsing, the resolved dump and the docs."""
 
@@ -290,6 +341,41 @@ def dare_terminal_cost(Phi, Gamma, Q, R) -> tuple[np.ndarray, np.ndarray]:
 
 # --------------------------------------------------------------------------------------------
 # the controller
+
+
+def disturbance_step_function(F: ca.Function, E: np.ndarray) -> ca.Function:
+    """The controller's disturbance estimator as one step Function (state first).
+
+    ``nmpc_disturbance(d[6], x_prev[12], u_prev[m], x[12], alpha) -> d_next[6]``::
+
+        e  = ν − F_ν(x_prev, u_prev, d)             the one-step prediction error of the velocities
+        G  = ∂F_ν/∂d · E                             (6 × n_d; ≈ dt M⁻¹ E for a small step)
+        d⁺ = d + α E (GᵀG)⁻¹ Gᵀ e                    the force that explains e, low-passed (α ∈ (0, 1])
+
+    A discrete generalised-momentum observer built on the prediction model ``F(x, u, d)`` itself
+    (the NMPC's RK4 step of ``model.dynamics_env``), so estimator and predictor cannot disagree:
+    when e = 0 the model with d̂ reproduces the measured step exactly.
+
+    Parameters
+    ----------
+    F : casadi.Function
+        ``F(x[12], u[m], d[6]) -> x_next[12]``.
+    E : ndarray, shape (6, n_d)
+        Selection of the estimated DOFs (columns of the identity).
+    """
+    m = F.size1_in(1)
+    d = ca.SX.sym("d", 6)
+    x_prev = ca.SX.sym("x_prev", 12)
+    u_prev = ca.SX.sym("u_prev", m)
+    x = ca.SX.sym("x", 12)
+    alpha = ca.SX.sym("alpha")
+    nu_pred = F(x_prev, u_prev, d)[6:12]
+    G = ca.mtimes(ca.jacobian(nu_pred, d), ca.DM(E))
+    e = x[6:12] - nu_pred
+    db = ca.solve(ca.mtimes(G.T, G), ca.mtimes(G.T, e))
+    d_next = d + alpha * ca.mtimes(ca.DM(E), db)
+    return ca.Function("nmpc_disturbance", [d, x_prev, u_prev, x, alpha], [d_next],
+                       ["d", "x_prev", "u_prev", "x", "alpha"], ["d_next"])
 
 
 @dataclass
@@ -405,14 +491,20 @@ class NMPCController:
         self.L = _Layout(config.N, nz, nu)
         self._iu = self.L.index_u()
         self._f = self._prediction_rhs()
-        self.F = rk4_step(self._f, config.dt, config.rk4_substeps, name="nmpc_rk4")
+        self.F = rk4_step(self._f, config.dt, config.rk4_substeps, name="nmpc_rk4")  # F(x, u, d)
         self._simulate = self.F.mapaccum("nmpc_rollout", config.N)
+        self._E = np.eye(6)[:, [DOF_NAMES.index(n) for n in config.disturbance_dofs]]
+        self._estimator = disturbance_step_function(self.F, self._E)
+        self._alpha = 1.0 - math.exp(-config.dt / config.disturbance_time_constant)
         self._Q = np.diag(np.concatenate([config.q_eta, config.q_nu]))
         self._R = np.diag(config.r_effort)
         self._S = np.diag(config.r_rate)
+        self._linearization = linearization
         self._P0, self._psi_lin = self._terminal_weight(linearization)
+        self._P0_under = self._terminal_weight(linearization, underactuated=True)[0]
         self._build_problem()
         self._failed: tuple = ()
+        self.underactuated = False
         self.set_failed(failed)
         self.reset()
 
@@ -440,6 +532,9 @@ class NMPCController:
         self._qp_iterations = 0
         self._phase_times = [0.0, 0.0]
         self._reinitialise = False
+        self.disturbance = np.zeros(6)
+        self._external_disturbance = False
+        self._x_prev = None
 
     def set_failed(self, names) -> None:
         """Declare thrusters failed (zero bounds) from now on; ``()`` restores all of them."""
@@ -455,7 +550,12 @@ class NMPCController:
         self._healthy = healthy
         Tpinv = np.zeros((self.nu, 6))
         if healthy.any():
-            Tpinv[healthy] = np.linalg.pinv(self.T[:, healthy])
+            # weighted least squares (T_W⁺ = (W T)⁺ W): the force balance of X, Y, Z and N is met
+            # first; roll and pitch, passively stable against their restoring moments, take the rest
+            # (with the unweighted T⁺ the rows K, M of an unreachable τ pulled the target off the
+            # steady state of X, Y, Z, N and left an offset under a constant disturbance)
+            W = np.diag(_TARGET_WEIGHT)
+            Tpinv[healthy] = np.linalg.pinv(W @ self.T[:, healthy]) @ W
         self._Tpinv = Tpinv
         if hasattr(self, "u_prev"):
             # a failed thruster gives no force from now on, whatever it gave before
@@ -463,6 +563,26 @@ class NMPCController:
             if self._w is not None:
                 for k in range(self.L.N):
                     self._w[self.L.u(k)] = np.clip(self._w[self.L.u(k)], self.u_min, self.u_max)
+                # the old plan's states were flown with the lost thruster: linearise the next QP
+                # along a simulation of the clipped inputs instead (no gaps to close at once)
+                self._reinitialise = True
+
+    def set_underactuated(self, flag: bool = True) -> None:
+        """Switch to the underactuated cost (no sway authority: zero weight on x, y and v, the
+        reduced DARE as terminal cost; see the module docstring). The guidance must then be ILOS."""
+        flag = bool(flag)
+        if flag != self.underactuated and self._w is not None:
+            self._reinitialise = True
+        self.underactuated = flag
+
+    def set_disturbance(self, d) -> None:
+        """Use ``d`` (6,) N, N·m — a body-frame force, e.g. the EKF's bias ``bias_tau`` — as the
+        disturbance estimate from now on, instead of the controller's own estimator."""
+        d = np.asarray(d, float).ravel()
+        if d.shape != (6,) or not np.all(np.isfinite(d)):
+            raise InputError(f"the disturbance must be 6 finite numbers, got {d}", key="disturbance")
+        self.disturbance = self._E @ (self._E.T @ d) if self.config.disturbance == "force" else np.zeros(6)
+        self._external_disturbance = True
 
     @property
     def failed(self) -> tuple:
@@ -492,6 +612,7 @@ class NMPCController:
         if x.size != 12:
             raise InputError(f"state must have 12 entries, got {x.size}", key="x")
         shift = self._steps_since(t)
+        self._estimate_disturbance(shift, x)
         w_guess = self._shifted(shift, x)
         if self._reinitialise and np.all(np.isfinite(x)):
             # after a failed solve the shifted states may be far off (an unconverged QP): linearise
@@ -519,6 +640,7 @@ class NMPCController:
         u = np.clip(w_sol[self.L.u(0)], self.u_min, self.u_max)
         self._w = w_sol
         self._t_prev = float(t)
+        self._x_prev = x.copy()
         self.u_prev = u.copy()
         L = self.L
         nb = L.nz + L.nu
@@ -537,20 +659,31 @@ class NMPCController:
             "failed": bool(failed),
             "at_bound": int(at.sum()),
             "cost": float(cost),
+            "disturbance": self.disturbance.copy(),
         }
         return u
 
+    def _estimate_disturbance(self, shift: int, x) -> None:
+        """d̂ from the one-step prediction error (:func:`disturbance_step_function`), once per period."""
+        if self.config.disturbance != "force" or self._external_disturbance:
+            return
+        if shift != 1 or self._x_prev is None or not np.all(np.isfinite(x)):
+            return  # no regular period since the last solve: nothing to compare with
+        d = np.array(self._estimator(self.disturbance, self._x_prev, self.u_prev, x, self._alpha)).ravel()
+        if np.all(np.isfinite(d)):
+            self.disturbance = d
+
     # ---- model and cost ---------------------------------------------------------------------------
     def _prediction_rhs(self) -> ca.Function:
-        """f(x, u) = model dynamics at τ = T u (thesis (5.1))."""
+        """f(x, u, d) = the model at τ = T u (thesis (5.1)) with the body-frame force d as its
+        external force (``model.dynamics_env``, no current: d takes it)."""
         x = ca.SX.sym("x", 12)
         u = ca.SX.sym("u", self.nu)
+        d = ca.SX.sym("d", 6)
         tau = ca.mtimes(ca.DM(self.T), u)
-        if self.theta is None:
-            xdot = self.model.dynamics(x, tau)
-        else:
-            xdot = self.model.dynamics_theta(x, tau, ca.DM(self.theta))
-        return ca.Function("nmpc_f", [x, u], [xdot], ["x", "u"], ["xdot"])
+        theta = ca.DM(self.model.theta_nominal if self.theta is None else self.theta)
+        xdot = self.model.dynamics_env(x, tau, theta, ca.DM.zeros(3), d)
+        return ca.Function("nmpc_f", [x, u, d], [xdot], ["x", "u", "d"], ["xdot"])
 
     def _hover_point(self, psi: float = 0.0):
         """Hover at the origin with heading ψ and the least-squares thrust that holds it."""
@@ -560,40 +693,62 @@ class NMPCController:
         u = np.linalg.lstsq(self.T, tau, rcond=None)[0]
         return x, u
 
-    def _terminal_weight(self, linearization):
+    def _terminal_weight(self, linearization, underactuated: bool = False):
+        """P (12 × 12) and the heading it was solved at. ``underactuated``: the DARE of the system
+        without x, y (which nothing but the guidance controls then) and with no weight on v,
+        embedded with zero rows and columns for x, y."""
         cfg = self.config
+        Q = self._Q * np.diag(self._weight_mask(underactuated))
         if cfg.terminal != "dare":
-            return float(cfg.terminal) * self._Q, 0.0
+            return float(cfg.terminal) * Q, 0.0
         x_lin, u_lin = linearization if linearization is not None else self._hover_point()
         x_lin = np.asarray(x_lin, float)
         A, B = self.model.linearize(x_lin, self.T @ np.asarray(u_lin, float))
         Phi, Gamma = linear_discretisation(A, B @ self.T, cfg.dt)
         R = self._R if np.all(np.diag(self._R) > 0) else self._R + 1e-9 * np.eye(self.nu)
-        P, _ = dare_terminal_cost(Phi, Gamma, self._Q, R)
+        keep = np.arange(2, 12) if underactuated else np.arange(12)
+        Pk, _ = dare_terminal_cost(Phi[np.ix_(keep, keep)], Gamma[keep], Q[np.ix_(keep, keep)], R)
+        P = np.zeros((12, 12))
+        P[np.ix_(keep, keep)] = Pk
         return P, float(x_lin[5])
+
+    @staticmethod
+    def _weight_mask(underactuated) -> np.ndarray:
+        """(12,) factors on the state weights: 0 on x, y, v when underactuated (ILOS steers them)."""
+        m = np.ones(12)
+        if underactuated:
+            m[[0, 1, 7]] = 0.0
+        return m
 
     def _build_problem(self) -> None:
         """The NLP in w and the parameter vector p, and the RTI preparation function."""
         L, nu = self.L, self.nu
-        # parameters: x̂ (12), u_applied (nu), η_d (6), η̇_d (6), ν_d (6), T⁺ (nu·6), u_min, u_max
-        self._np = 12 + nu + 18 + 6 * nu + 2 * nu
+        # the parameter vector p, by name: x̂, u_applied, η_d, η̇_d, ν_d, T⁺ (column-major), the
+        # bounds, the disturbance estimate d̂ (body frame) and the underactuated flag (0/1)
+        sizes = {"x": 12, "u_applied": nu, "eta_d": 6, "eta_dot_d": 6, "nu_d": 6, "T_pinv": 6 * nu,
+                 "u_min": nu, "u_max": nu, "d": 6, "underactuated": 1}
+        self._pslices, i = {}, 0
+        for name, n in sizes.items():
+            self._pslices[name] = slice(i, i + n)
+            i += n
+        self._np = i
         w = ca.SX.sym("w", L.nw)
         p = ca.SX.sym("p", self._np)
         J = self._cost_expr(w, p)
-        g, self._lbg, self._ubg = self._constraints_expr(w, self.F)
+        g, self._lbg, self._ubg = self._constraints_expr(w, self.F, self._d_used(p))
         self._nlp = {"x": w, "p": p, "f": J, "g": g}
         ng_stage = nu if (self.rate_limit is not None and self.augmented) else 0
         self._structure = {"N": L.N, "nx": [L.nz] * (L.N + 1), "nu": [nu] * L.N + [0],
                            "ng": [ng_stage] * L.N + [0]}
         # Gauss–Newton: the cost is quadratic in w, so H = ∇²J is exact; it depends on p only
-        # through the heading that rotates P.
+        # through the heading that rotates P and the underactuated flag.
         H, grad = ca.hessian(J, w)
         cost_qp = ca.Function("nmpc_cost_qp", [w, p], [H, grad, J], ["w", "p"], ["H", "grad", "J"])
         # the dynamics part in MX, so that the Jacobian of each RK4 step is one generated function
         # called N times (compact C, quick to compile), not N inlined copies
         wm = ca.MX.sym("w", L.nw)
         pm = ca.MX.sym("p", self._np)
-        gm, _, _ = self._constraints_expr(wm, self.F)
+        gm, _, _ = self._constraints_expr(wm, self.F, self._d_used(pm))
         A = ca.jacobian(gm, wm)
         # the QP in the step Δ = w − w̄: gradient ∇J(w̄), constraints g(w̄) + A Δ ∈ [lbg, ubg];
         # ∇J and J are evaluated as written (Q(x − x_r) …), so large absolute coordinates do not
@@ -614,35 +769,39 @@ class NMPCController:
         """J(w; p) of the module docstring, an SX expression quadratic in w."""
         L, cfg, nu = self.L, self.config, self.nu
         N = L.N
-        i = 12
-        u_app = p[i:i + nu]
-        i += nu
-        eta_d, eta_dot_d, nu_d = p[i:i + 6], p[i + 6:i + 12], p[i + 12:i + 18]
-        i += 18
-        Tpinv = ca.reshape(p[i:i + 6 * nu], nu, 6)
-        i += 6 * nu
-        umin, umax = p[i:i + nu], p[i + nu:i + 2 * nu]
+        ps = self._pslices
+        u_app = p[ps["u_applied"]]
+        eta_d, eta_dot_d, nu_d = p[ps["eta_d"]], p[ps["eta_dot_d"]], p[ps["nu_d"]]
+        Tpinv = ca.reshape(p[ps["T_pinv"]], nu, 6)
+        umin, umax = p[ps["u_min"]], p[ps["u_max"]]
+        d = self._d_used(p)
+        under = p[ps["underactuated"]]
         # heading reference unwrapped to within π of the measured ψ: ψ_k − ψ_r,k is the wrapped error
         psi = p[5]
         eta_d0 = ca.vertcat(eta_d[0:5], psi + wrap_angle(eta_d[5] - psi))
-        Q, R, S = ca.DM(self._Q), ca.DM(self._R), ca.DM(self._S)
+        # underactuated: no weight on x, y, v (ILOS corrects the cross-track error through ψ_d)
+        mask = 1 - under * ca.DM(1 - self._weight_mask(True))
+        Q = ca.diag(ca.DM(np.diag(self._Q)) * mask)
+        R, S = ca.DM(self._R), ca.DM(self._S)
         J = 0
-        zero6 = ca.DM.zeros(6, 1)
         for k in range(N + 1):
             eta_r = eta_d0 + k * cfg.dt * eta_dot_d  # η_d(t + k dt) ≈ η_d + k dt η̇_d, ν_d held
-            e = w[L.z(k)][0:12] - ca.vertcat(eta_r, nu_d)
+            if cfg.effort_reference == "feedforward":
+                eta_r, nu_r, u_r = self._steady_target(eta_r, nu_d, d, p[3:5], Tpinv, umin, umax, under)
+            else:
+                nu_r = nu_d
+            e = w[L.z(k)][0:12] - ca.vertcat(eta_r, nu_r)
             if k == N:
                 # P rotated from ψ_lin to the reference heading: P(ψ) = T_ψ P₀ T_ψᵀ
                 c = ca.cos(eta_r[5] - self._psi_lin)
                 s = ca.sin(eta_r[5] - self._psi_lin)
                 Tpsi = ca.diagcat(ca.blockcat([[c, -s, 0], [s, c, 0], [0, 0, 1]]), ca.DM.eye(9))
-                J += 0.5 * ca.mtimes([e.T, Tpsi, ca.DM(self._P0), Tpsi.T, e])
+                P0 = (1 - under) * ca.DM(self._P0) + under * ca.DM(self._P0_under)
+                J += 0.5 * ca.mtimes([e.T, Tpsi, P0, Tpsi.T, e])
                 break
             uk = w[L.u(k)]
             J += 0.5 * ca.mtimes([e.T, Q, e])
             if cfg.effort_reference == "feedforward":
-                tau_ff = self.model.inverse_dynamics(eta_r, nu_d, zero6)
-                u_r = ca.fmin(ca.fmax(ca.mtimes(Tpinv, tau_ff), umin), umax)
                 du = uk - u_r
             else:
                 du = uk
@@ -656,13 +815,61 @@ class NMPCController:
             J += 0.5 * ca.mtimes([dr.T, S, dr])
         return J
 
-    def _constraints_expr(self, w, F):
-        """[gap_0 rate_0 gap_1 rate_1 …] (SX or MX) and their bounds (lbg, ubg)."""
+    def _d_used(self, p):
+        """d̂ as the prediction and the target use it: zero in underactuated mode, where ILOS's integral
+        is the path's integral action and d̂ (which learns a sway force no thruster can hold) made the
+        vehicle leave the path (docs/nmpc.md, §2)."""
+        return p[self._pslices["d"]] * (1 - p[self._pslices["underactuated"]])
+
+    def _steady_target(self, eta_r, nu_d, d, ang_hat, Tpinv, umin, umax, under=0):
+        """The steady-state target (η_s, ν_s, u_r) of one stage (Muske & Badgwell 2002; Pannocchia &
+        Rawlings 2003): the thrust that holds ν_d against the model and d̂, and the roll and pitch at
+        which the restoring moment balances what that thrust leaves in K and M.
+
+            u₀  = T_W⁺ (τ_ff(η_r) − d̂)                        at the guidance's attitude
+            r(a) = [T u₀ + d̂ − τ_ff(η_r with φ, θ = a)]_K,M   the unbalanced roll/pitch moment
+            a_s = â − (∂r/∂a)⁻¹ r(â)                          one Newton step from the measured â
+            ν_s = J(Θ_s)⁻¹ J(Θ_r) ν_d,   u_r = sat(T_W⁺ (τ_ff(η_s, ν_s) − d̂)),   η_s = η_r with (φ, θ) = a_s
+
+        (ν_s: the body velocity that flies the reference's NED velocity at the tilted attitude — a
+        level ν_d would ask for a heave velocity the tilted vehicle cannot have at constant depth).
+
+        Roll and pitch are passively stable and (with Minerva's thrusters) not independently
+        actuated: a φ = θ = 0 target that the plant cannot hold would be traded against position
+        at every steady state, an offset under any constant disturbance. Where the thrusters can
+        hold the guidance's attitude (generalised actuation), r = 0 there and a_s is that attitude.
+        """
+        zero6 = ca.DM.zeros(6, 1)
+        ang = ca.SX.sym("ang", 2)
+
+        def eta_at(a):
+            return ca.vertcat(eta_r[0:3], a, eta_r[5])
+
+        tau0 = self.model.inverse_dynamics(eta_r, nu_d, zero6)
+        u0 = ca.mtimes(Tpinv, tau0 - d)
+        r = (ca.mtimes(ca.DM(self.T), u0) + d - self.model.inverse_dynamics(eta_at(ang), nu_d, zero6))[3:5]
+        r_hat = ca.substitute(r, ang, ang_hat)
+        J_hat = ca.substitute(ca.jacobian(r, ang), ang, ang_hat)
+        a_s = ang_hat - ca.solve(J_hat, r_hat)
+        # underactuated (AUV layout): the guidance's attitude. With the tilt target the vehicle
+        # flew backwards off the path (issue #11 run, cause not yet found); see docs/nmpc.md
+        a_s = (1 - under) * a_s + under * eta_r[3:5]
+        eta_s = eta_at(a_s)
+        # ν_d is the body velocity at the guidance's attitude Θ_r; at the tilted Θ_s the same NED
+        # velocity is J(Θ_s)⁻¹ J(Θ_r) ν_d. (Not J(Θ_s)⁻¹ η̇_d: ILOS's η̇_d runs along the path while
+        # its ν_d is the surge along the heading — the vehicle flew backwards with that target.)
+        nu_s = ca.mtimes([self.model.J_inverse(eta_s[3:6]), self.model.J(eta_r[3:6]), nu_d])
+        tau_s = self.model.inverse_dynamics(eta_s, nu_s, zero6)
+        u_r = ca.fmin(ca.fmax(ca.mtimes(Tpinv, tau_s - d), umin), umax)
+        return eta_s, nu_s, u_r
+
+    def _constraints_expr(self, w, F, d):
+        """[gap_0 rate_0 gap_1 rate_1 …] (SX or MX) and their bounds (lbg, ubg); d: the disturbance."""
         L, cfg = self.L, self.config
         g, lbg, ubg = [], [], []
         for k in range(L.N):
             zk, uk = w[L.z(k)], w[L.u(k)]
-            xn = F(zk[0:12], uk)
+            xn = F(zk[0:12], uk, d)
             gap = (ca.vertcat(xn, uk) if self.augmented else xn) - w[L.z(k + 1)]
             g.append(gap)
             lbg.append(np.zeros(L.nz))
@@ -685,7 +892,7 @@ class NMPCController:
             if v.size != 6:
                 raise InputError(f"{name} must have 6 entries, got {v.size}", key=f"ref.{name}")
         return np.concatenate([x, self.u_prev, eta_d, eta_dot_d, nu_d, self._Tpinv.ravel(order="F"),
-                               self.u_min, self.u_max])
+                               self.u_min, self.u_max, self.disturbance, [float(self.underactuated)]])
 
     def _steps_since(self, t: float) -> int:
         if self._t_prev is None:
@@ -726,7 +933,8 @@ class NMPCController:
         nb = L.nz + L.nu
         stages = w[: L.N * nb].reshape(L.N, nb).copy()
         U = stages[:, L.nz:]
-        X = np.array(self._simulate(x, U.T)).T  # (N, 12): x_1 … x_N
+        D = np.tile(self.disturbance[:, None], (1, L.N))
+        X = np.array(self._simulate(x, U.T, D)).T  # (N, 12): x_1 … x_N
         Xall = np.vstack([x[None, :], X])
         zs = np.hstack([Xall, np.vstack([self.u_prev[None, :], U])]) if self.augmented else Xall
         stages[:, : L.nz] = zs[:-1]
@@ -798,13 +1006,10 @@ class NMPCController:
             # preparation: linearise the dynamics along w (the shifted previous solution)
             H, grad, A, g, Jbar = prep(w, par)  # DM, with the sparsities the QP solver was built for
             g = np.array(g).ravel()
-            grad = np.array(grad).ravel()
-            # HPIPM's tolerances are absolute: scale the cost so that its gradient at w̄ is O(1), or
-            # a far-away reference (gradient ~ 1e4) needs 3× more iterations and often fails
-            scale = max(1.0, float(np.abs(grad).max()))
             t1 = time.perf_counter()
-            # feedback: one structured QP in Δ = w − w̄ with the Gauss–Newton Hessian
-            qp = {"h": H / scale, "g": grad / scale, "a": A, "lba": self._lbg - g, "uba": self._ubg - g,
+            # feedback: one structured QP in Δ = w − w̄ with the Gauss–Newton Hessian, in the cost's
+            # own units (no rescaling by ‖∇J‖: see the module docstring, "rti")
+            qp = {"h": H, "g": grad, "a": A, "lba": self._lbg - g, "uba": self._ubg - g,
                   "lbx": lbx - w, "ubx": ubx - w}
             sol = solver(**qp)
             st = solver.stats()
@@ -819,7 +1024,7 @@ class NMPCController:
             if not np.all(np.isfinite(w)):
                 raise _SolveFailure(f"{self.config.qp_solver} returned non-finite numbers")
             # the cost is quadratic, so J(w̄) plus the QP's objective is J at the new point
-            cost = float(Jbar) + float(sol["cost"]) * scale
+            cost = float(Jbar) + float(sol["cost"])
         return w, status, iters, cost
 
     def _nlp_solver(self):

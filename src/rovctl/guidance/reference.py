@@ -6,12 +6,12 @@ the guidance step Functions."""
 
 from __future__ import annotations
 
+import cmath
 import math
 from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import expm
 
 from ..config import number
 from ..errors import InputError
@@ -164,11 +164,28 @@ def hold_reference(x: float, y: float, z: float, psi: float, z_rate: float = 0.0
 
 def heading_zoh(omega: float, zeta: float, dt: float) -> tuple[float, float, float, float, float, float]:
     """Exact ZOH discretisation of the heading model (4.1) over ``dt`` (s): (Φ₀₀, Φ₀₁, Φ₁₀, Φ₁₁, Γ₀, Γ₁)
-    with [ψ_d, ψ̇_d]⁺ = Φ [ψ_d, ψ̇_d] + Γ ψ_r, from [[Φ, Γ], [0, 1]] = exp([[A, B], [0, 0]] dt)."""
+    with [ψ_d, ψ̇_d]⁺ = Φ [ψ_d, ψ̇_d] + Γ ψ_r, Φ = e^(A dt), Γ = A⁻¹(Φ − I) B (A invertible: ω > 0).
+
+    Φ in closed form for the 2 × 2 A = [[0, 1], [−ω², −2ζω]] (Cayley–Hamilton): with s = −ζω and
+    q² = s² − ω², e^(A t) = e^(s t) [cosh(q t) I + sinh(q t)/q (A − s I)] — q imaginary (ζ < 1) gives cos and
+    sin, q → 0 (ζ = 1) the limit t. Written here rather than calling ``scipy.linalg.expm`` because importing
+    scipy.linalg costs ≈ 0.3 s, a fifth of a whole survey process; tests/test_guidance.py checks it against
+    expm for under-, critically and over-damped cases.
+    """
+    dt = _check_dt(dt)
     w2, zw2 = omega * omega, 2.0 * zeta * omega
-    A = np.array([[0.0, 1.0, 0.0], [-w2, -zw2, w2], [0.0, 0.0, 0.0]])
-    E = expm(A * _check_dt(dt))
-    return tuple(float(v) for v in (E[0, 0], E[0, 1], E[1, 0], E[1, 1], E[0, 2], E[1, 2]))
+    sigma = -0.5 * zw2
+    q = cmath.sqrt(complex(sigma * sigma - w2))
+    qt = q * dt
+    c = cmath.cosh(qt).real
+    sh = (cmath.sinh(qt) / q).real if abs(qt) > 1e-6 else dt * (1.0 + (qt * qt).real / 6.0)  # sinh(qt)/q
+    e = math.exp(sigma * dt)
+    p00, p01 = e * (c - sigma * sh), e * sh
+    p10, p11 = -w2 * e * sh, e * (c + (-zw2 - sigma) * sh)
+    # Γ = A⁻¹ (Φ − I) B with B = [0, ω²] and A⁻¹ = [[−2ζω, −1], [ω², 0]] / ω²
+    g0 = -zw2 * p01 - (p11 - 1.0)
+    g1 = w2 * p01
+    return (p00, p01, p10, p11, g0, g1)
 
 
 def first_order_zoh(T: float, dt: float) -> float:

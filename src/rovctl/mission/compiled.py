@@ -17,9 +17,12 @@ engine, and ``engine="compiled"`` says why not.
 
 from __future__ import annotations
 
+import json
+
 import casadi as ca
 import numpy as np
 
+from ..io import write_text
 from ..vessel.codegen import cached_native
 from ..vessel.model import VesselModel
 from ..control.mrac import MRAC, mrac_step_function
@@ -36,7 +39,8 @@ def family(s) -> tuple[str | None, str]:
     following with LOS / ILOS guidance, QP/pinv/thesis allocation, thrusters, currents and faults.
     """
     common = [
-        (s.controller_type == "mrac", f"the controller is {s.controller_type} (its solver runs in Python)"),
+        (s.controller_type == "mrac", "the NMPC's solver runs in Python" if s.controller_type == "nmpc" else
+         f"the {s.controller_type} controller's step Function is not composed into the compiled loop yet"),
         (s.state_source == "true", "the controller uses measurements or the observer (Python in the loop)"),
         (s.plant.umbilical != "moordyn", "the MoorDyn tether runs in Python"),
         (s.excitation is None, "excitation manoeuvres run in Python"),
@@ -123,14 +127,26 @@ class ThesisLoop:
         Samples per compiled call.
     """
 
-    def __init__(self, guidance, mrac: MRAC, plant, tau_max, dt: float, chunk: int = 2000):
+    NAME = "rovctl_thesis_loop"
+
+    def __init__(self, guidance, mrac: MRAC, plant, tau_max, dt: float, chunk: int = 2000, scenario=None):
         from ..guidance.waypoint import WAYPOINT_STATE
 
-        gfn = guidance.prepare(dt)
-        # every part is SX: one SX step, as one straight-line C function (no calls between the laws)
-        step = thesis_step_function(gfn, mrac.model, plant.function, WAYPOINT_STATE.index("reached")).expand()
-        self.loop = ChunkedLoop("rovctl_thesis_loop", step, [plant.theta, *mrac._constants(), tau_max], chunk)
+        constants = [plant.theta, *mrac._constants(), tau_max]
+        # the same scenario again (``scenario`` given): its library, found without building the step
+        path = _warm_path(self.NAME, warm_key(scenario, "thesis", chunk)) if scenario is not None else None
+        record = json.loads(path.read_text()) if path is not None and path.exists() else None
+        self.loop = ChunkedLoop.load(record, constants) if record is not None else None
+        if self.loop is None:
+            gfn = guidance.prepare(dt)
+            # every part is SX: one SX step, as one straight-line C function (no calls between the laws)
+            step = thesis_step_function(gfn, mrac.model, plant.function, WAYPOINT_STATE.index("reached")).expand()
+            self.loop = ChunkedLoop(self.NAME, step, constants, chunk)
+            if path is not None:
+                write_text(path, json.dumps(self.loop.record()))
         self.z = np.concatenate([plant.x, guidance.state, mrac.theta_hat])
+        if self.z.size != self.loop.n_z:
+            raise RuntimeError(f"the thesis loop's state has {self.z.size} entries, its library {self.loop.n_z}")
         self.n_theta = mrac.model.n_theta
         self.chunk = self.loop.chunk
 
@@ -157,6 +173,48 @@ class _Layout:
     def __contains__(self, name: str) -> bool:
         return name in self.slices
 
+    def pairs(self) -> list:
+        """[(name, size), …] in order: what :meth:`from_pairs` rebuilds the layout from."""
+        return [[k, v.stop - v.start] for k, v in self.slices.items()]
+
+    @classmethod
+    def from_pairs(cls, pairs) -> "_Layout":
+        out = cls()
+        for name, n in pairs:
+            out.add(name, n)
+        return out
+
+
+def warm_key(s, kind: str, chunk: int) -> str:
+    """The key of a scenario's compiled loop by what it was built from: rovctl's source, the CasADi and
+    numpy versions, the resolved scenario and the bytes of every file it read.
+
+    The step is a deterministic function of these (everything drawn from the seed enters as inputs, but
+    the seed is in the scenario too, so the key never assumes which fields are inputs): the same scenario
+    run again finds its library without building the step's graph. A changed scenario (a campaign's
+    sample) misses and builds, then finds the library by the digest of the step itself.
+    """
+    import hashlib
+    import json
+    from pathlib import Path
+
+    from ..vessel.codegen import _source_digest
+    from .scenario import scenario_to_dict
+
+    h = hashlib.sha256()
+    h.update(json.dumps({"kind": kind, "chunk": int(chunk), "source": _source_digest(), "numpy": np.__version__,
+                         "scenario": scenario_to_dict(s)}, sort_keys=True, default=str).encode())
+    for f in s.input_files:
+        h.update(str(f).encode())
+        h.update(Path(f).read_bytes())
+    return h.hexdigest()[:24]
+
+
+def _warm_path(name: str, key: str):
+    from ..vessel.codegen import cache_dir
+
+    return cache_dir() / f"{name}_warm_{key}.json"
+
 
 class SurveyLoop:
     """A survey (or any mission of the survey family) on the compiled engine.
@@ -176,13 +234,39 @@ class SurveyLoop:
     the same objects in the same order as the Python engine and enters as a sample's inputs.
     """
 
+    NAME = "rovctl_survey_loop"
+
     def __init__(self, L, chunk: int = 100):
         self.L = L
-        s, dt = L.s, L.dt
-        self.dt = dt
+        self.dt = L.dt
         mrac, act, bottom, sup = L.controller, L.act, L.bottom, L.supervisor
-        self.n_thr = n = len(act.chain.names)
-        self.n_beam = nb = bottom.sonar.n
+        self.n_thr = len(act.chain.names)
+        self.n_beam = bottom.sonar.n
+        constants = [L.plant.theta, *mrac._constants(), bottom.values_input(L.seabed)]
+        # the same scenario again: its library, found without building the step (warm_key)
+        key = warm_key(L.s, "survey", chunk)
+        path = _warm_path(self.NAME, key)
+        record = json.loads(path.read_text()) if path.exists() else None
+        self.loop = ChunkedLoop.load(record["loop"], constants) if record is not None else None
+        if self.loop is not None:
+            self.Z, self.U, self.R = (_Layout.from_pairs(record[k]) for k in ("Z", "U", "R"))
+        else:
+            self._build(L, chunk, constants)
+            write_text(path, json.dumps({"loop": self.loop.record(), "Z": self.Z.pairs(), "U": self.U.pairs(),
+                                         "R": self.R.pairs()}))
+        self.chunk = self.loop.chunk
+        vc0 = L.current.velocity if L.current is not None else np.zeros(3)
+        gi0 = L.ilos.state if L.ilos is not None else np.zeros(0)
+        self.z = np.concatenate([L.plant.x, L.guidance.state, gi0, mrac.theta_hat, bottom.state, act.state, vc0,
+                                 sup.state, [0.0], np.zeros(6)])
+        if self.z.size != self.Z.size:
+            raise RuntimeError(f"the survey loop's state has {self.z.size} entries, its library {self.Z.size}")
+
+    def _build(self, L, chunk: int, constants) -> None:
+        """Compose the laws' Functions into the period step and compile (or fetch) its chunk."""
+        s, dt = L.s, L.dt
+        mrac, act, bottom, sup = L.controller, L.act, L.bottom, L.supervisor
+        n, nb = self.n_thr, self.n_beam
         gfn = L.guidance.prepare(dt)
         ifn = L.ilos.prepare(dt) if L.ilos is not None else None
         bottom.prepare(L.seabed, dt)
@@ -298,13 +382,7 @@ class SurveyLoop:
         step = ca.Function("survey_step", [z, u, th_true, *mc, values], [z_next, ca.vertcat(*row_parts)],
                            ["z", "u", "theta_true", "gains", "gamma", "dead_zone", "sigma", "theta_0", "theta_min",
                             "theta_max", "dt", "seabed"], ["z_next", "row"])
-        self.loop = ChunkedLoop("rovctl_survey_loop", step,
-                                [L.plant.theta, *mrac._constants(), bottom.values_input(L.seabed)], chunk, shared=True)
-        self.chunk = self.loop.chunk
-        vc0 = L.current.velocity if L.current is not None else np.zeros(3)
-        gi0 = L.ilos.state if L.ilos is not None else np.zeros(0)
-        self.z = np.concatenate([L.plant.x, L.guidance.state, gi0, mrac.theta_hat, bottom.state, act.state, vc0,
-                                 sup.state, [0.0], np.zeros(6)])
+        self.loop = ChunkedLoop(self.NAME, step, constants, chunk, shared=True)
 
     def run_chunk(self, u) -> np.ndarray:
         """Advance ``chunk`` samples with their inputs ``u`` (nu × chunk); return their rows (chunk × nr)."""
@@ -364,9 +442,30 @@ class ChunkedLoop:
             return ca.Function(f"{name}_chunk", [z0, u] + params, [z_end, rows],
                                ["z0", "u"] + [step.name_in(i) for i in range(2, step.n_in())], ["z_end", "rows"])
 
-        self._native = cached_native(name, {"step": digest, "chunk": self.chunk, "shared": shared}, build)
+        self._native = cached_native(name, {"step": digest, "chunk": self.chunk, "shared": shared}, build, exact=True)
+        self.library = self._native.library
         for i, v in enumerate(constants, start=2):
             self._native.set_input(i, np.asarray(v, float))
+
+    @classmethod
+    def load(cls, record: dict, constants) -> "ChunkedLoop":
+        """The loop from a cached library recorded by :meth:`record` (no step built): None if it is gone."""
+        from ..vessel.codegen import load_native
+
+        native = load_native(record["library"])
+        if native is None:
+            return None
+        self = cls.__new__(cls)
+        self.chunk, self.n_z, self.n_u, self.n_row = (int(record[k]) for k in ("chunk", "n_z", "n_u", "n_row"))
+        self._native, self.library = native, record["library"]
+        for i, v in enumerate(constants, start=2):
+            self._native.set_input(i, np.asarray(v, float))
+        return self
+
+    def record(self) -> dict:
+        """What :meth:`load` needs: the library and the sizes."""
+        return {"library": str(self.library), "chunk": self.chunk, "n_z": self.n_z, "n_u": self.n_u,
+                "n_row": self.n_row}
 
     def run_chunk(self, z, u) -> tuple[np.ndarray, np.ndarray]:
         """Advance ``chunk`` samples from state ``z`` with inputs ``u`` (nu × chunk): (z_end, rows chunk × nr)."""

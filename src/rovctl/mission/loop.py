@@ -130,6 +130,7 @@ class BottomFollowing:
         self._out: list = []
         self.noise = self.dropout = None  # this chunk's draws, (CHUNK, n beams): m and 0/1
         self._ping = 0  # pings so far
+        self.dropped: list = []  # beams dropped at each ping drawn, in ping order (metrics.sonar_metrics)
         self._call = None
         self._seabed = None
         self._dt = None
@@ -141,6 +142,7 @@ class BottomFollowing:
         """The next ``n_pings`` pings' draws from the sonar stream: ``noise`` (m) and ``dropout`` (0/1),
         each (n_pings, n beams) — the Function's ``noise`` and ``dropout`` inputs, ping by ping."""
         noise, dropout, _ = self.sonar.draw(n_pings)
+        self.dropped.append(dropout.sum(axis=1))
         return noise, dropout
 
     def values_input(self, seabed) -> np.ndarray:
@@ -234,16 +236,18 @@ class Actuation:
     into one controller period for the compiled engine, with :attr:`state` its initial state.
     """
 
-    def __init__(self, s: Scenario, allocator, chain: ThrusterChain, outputs: str):
+    def __init__(self, s: Scenario, allocator, chain: ThrusterChain, outputs: str, native: bool = True):
         self.allocator, self.chain, self.outputs = allocator, chain, outputs
         self.generalised = s.plant.actuation == "generalised"
         self.tau_max = s.plant.tau_max
         self.u_cmd = np.zeros(len(chain.names))
         self.tau_cmd = np.zeros(6)
         self.u_min, self.u_max = force_bounds(s.params)
-        if outputs == "tau" and not self.generalised and allocator.method == "qp":
-            allocator.compile()  # the QP every sample: compiled C (cached), not the VM
-        if not self.generalised:
+        # called one by one (the Python engine): compiled C (cached), not the VM; the compiled engine
+        # (native=False) composes the Functions into its own code and needs neither library
+        if native and outputs == "tau" and not self.generalised and allocator.method == "qp":
+            allocator.compile()
+        if native and not self.generalised:
             chain.compile(s.controller_dt)
 
     @property

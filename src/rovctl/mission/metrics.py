@@ -12,7 +12,7 @@ from ..vessel.model import wrap_angle
 
 
 
-__all__ = ["compute_metrics"]
+__all__ = ["compute_metrics", "effort_metrics", "sonar_metrics"]
 
 
 def _supervision_metrics(metrics: dict, data, cols, supervisor: Supervisor, s: Scenario, dt: float) -> None:
@@ -62,6 +62,39 @@ def _waypoint_counts(guidance) -> tuple[int, int]:
     return 0, 0
 
 
+def effort_metrics(data, cols) -> dict:
+    """The actuators' effort over the run, from the logged applied forces (both engines log them).
+
+    Row k's force acts over [t_k, t_k+1) (a zero-order hold: the plant is stepped with it), so the
+    impulse is Σ_k |f_k| (t_k+1 − t_k) over every row but the last, whose period is never flown.
+
+    * ``thrust_effort_Ns`` — Σ over thrusters of ∫|u_j| dt, N·s, from the ``u_*`` columns (the
+      thrusters' applied forces); ``thrust_effort_by_thruster_Ns`` per thruster; ``mean_thrust_N``
+      the sum of |u_j| averaged over the run, N. Absent with generalised actuation (no thrusters: a
+      figure that does not apply is left out, as the survey figures are for a waypoint mission).
+    * ``force_effort_Ns`` — ∫(|τ_X| + |τ_Y| + |τ_Z|) dt, N·s, and ``moment_effort_Nms`` —
+      ∫(|τ_K| + |τ_M| + |τ_N|) dt, N·m·s, of the applied generalised force (every run).
+
+    The thruster model (force ↔ rpm, no motor map) gives no electrical power, so none is reported.
+    """
+    t = data[:, cols.index("t")]
+    h = np.diff(t)
+    names = [c[4:] for c in cols if c.startswith("rpm_")]  # the thrusters (u_* alone would match u_d)
+    m: dict = {}
+    i = cols.index("tau_X")
+    tau = np.abs(data[:-1, i:i + 6])
+    m["force_effort_Ns"] = float(h @ tau[:, 0:3].sum(axis=1))
+    m["moment_effort_Nms"] = float(h @ tau[:, 3:6].sum(axis=1))
+    u = np.abs(np.column_stack([data[:-1, cols.index(f"u_{n}")] for n in names])) if names else np.zeros((len(h), 0))
+    if names and np.all(np.isfinite(u)):
+        per = h @ u
+        m["thrust_effort_Ns"] = float(per.sum())
+        m["thrust_effort_by_thruster_Ns"] = {n: float(v) for n, v in zip(names, per)}
+        span = float(h.sum())
+        m["mean_thrust_N"] = m["thrust_effort_Ns"] / span if span > 0 else 0.0
+    return m
+
+
 def compute_metrics(data, cols, waypoints_total: int, waypoints_reached: int, wall_time, coverage=None) -> dict:
     """The run's figures of merit (see the README, "Outputs")."""
     ci = {c: i for i, c in enumerate(cols)}
@@ -91,6 +124,7 @@ def compute_metrics(data, cols, waypoints_total: int, waypoints_reached: int, wa
         m["solve_time_median_ms"] = float(np.median(fin) * 1e3)
         m["solve_time_p95_ms"] = float(np.percentile(fin, 95) * 1e3)
         m["solve_time_max_ms"] = float(np.max(fin) * 1e3)
+    m.update(effort_metrics(data, cols))
     if "altitude" in ci:
         # every figure from the truth: true pose against the true seabed; where the vehicle is off the
         # seabed map the true altitude is unknown, which off_map_fraction reports (and the run's
@@ -117,3 +151,34 @@ def compute_metrics(data, cols, waypoints_total: int, waypoints_reached: int, wa
         m["on_line_fraction"] = float(np.mean(on))
         m["coverage_fraction"] = float(coverage.fraction()) if coverage is not None else None
     return m
+
+
+def sonar_metrics(dropped_per_ping, n_rows: int, every: int, n_beams: int) -> dict:
+    """The sonar's random drop-outs over the pings the run flew (``sensor_dropouts`` counts the
+    navigation sensors' only).
+
+    Parameters
+    ----------
+    dropped_per_ping : array_like of int, shape (n_drawn,)
+        Beams dropped at each ping drawn, in ping order (:meth:`rovctl.mission.loop.BottomFollowing.draw`);
+        an engine may draw pings ahead of the ones it flies, so only the first ``sonar_pings`` count.
+    n_rows : int
+        Controller samples flown (rows of the log); a ping is every ``every``-th, from row 0.
+    every : int
+        Ping period, controller samples.
+    n_beams : int
+
+    Returns
+    -------
+    dict
+        ``sonar_pings`` (pings flown), ``sonar_dropouts`` (beam returns lost to the random drop-out
+        process, of ``sonar_pings × n_beams``) and ``sonar_dropout_fraction`` (their share; null
+        without pings).
+    """
+    pings = -(-int(n_rows) // int(every)) if n_rows > 0 else 0  # rows 0, every, 2·every, … < n_rows
+    dropped = np.asarray(dropped_per_ping, dtype=float).ravel()
+    if dropped.size < pings:
+        raise ValueError(f"{pings} pings flown but only {dropped.size} drawn")
+    lost = int(dropped[:pings].sum())
+    return {"sonar_pings": pings, "sonar_dropouts": lost,
+            "sonar_dropout_fraction": lost / (pings * n_beams) if pings and n_beams else None}

@@ -18,11 +18,63 @@ from ..vessel.params import DOF_NAMES, ETA_NAMES, NU_NAMES, TAU_NAMES  # noqa: E
 from ..plotting import literal  # noqa: E402
 from ..vessel.model import wrap_angle
 
-__all__ = ["plot_run", "plot_panels"]
+__all__ = ["plot_run", "plot_panels", "theta_unit", "percent"]
 
 _UNITS_ETA = ("m", "m", "m", "rad", "rad", "rad")
 _UNITS_NU = ("m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s")
 _UNITS_TAU = ("N", "N", "N", "N·m", "N·m", "N·m")
+
+#: the states as mathtext symbols (a combining accent after a name, "phi" + "\u0303", draws as "phĩ")
+_SYMBOL = {"x": "x", "y": "y", "z": "z", "phi": r"\phi", "theta": r"\theta", "psi": r"\psi",
+           "u": "u", "v": "v", "w": "w", "p": "p", "q": "q", "r": "r"}
+
+
+def _tilde(name: str) -> str:
+    """The error of state ``name`` as mathtext: ``$\\tilde{\\phi}$``."""
+    return rf"$\tilde{{{_SYMBOL[name]}}}$"
+
+
+#: the units of θ's groups by DOF (thesis (2.2)-(2.3): τ in N for DOFs 1-3, N·m for 4-6)
+_THETA_UNITS = {
+    "D_l": ("N·s/m", "N·m·s/rad"),
+    "D_q": ("N·s²/m²", "N·m·s²/rad²"),
+    "K_cd": ("N/m", "N·m/rad"),
+    "w": ("N", "N·m"),
+}
+
+
+def theta_unit(name: str) -> str:
+    """The SI unit of the θ entry ``name`` (``"M_15"`` → ``"kg·m"``, ``"D_q_4"`` → ``"N·m·s²/rad²"``).
+
+    M_ij couples DOF i and j: kg between translations, kg·m across, kg·m² between rotations; the
+    diagonal groups take the unit of their DOF (1-3 translational, 4-6 rotational); the restoring
+    parameters are W − B (N) and the moment arms times weight (N·m).
+    """
+    if name.startswith("M_") and len(name) == 4:
+        rot = sum(int(c) > 3 for c in name[2:])
+        return ("kg", "kg·m", "kg·m²")[rot]
+    group, _, dof = name.rpartition("_")
+    if group in _THETA_UNITS and dof.isdigit():
+        return _THETA_UNITS[group][int(dof) > 3]
+    if name == "W_minus_B":
+        return "N"
+    if name.endswith("W_minus_xbB") or name.endswith("W_minus_ybB") or name.endswith("W_minus_zbB"):
+        return "N·m"
+    return "SI"
+
+
+def percent(fraction) -> str:
+    """A fraction as a percentage with two decimals, but never rounded up to "100.00 %" (or down to
+    "0.00 %") when it is not exactly 1 (or 0): more digits are shown until it reads as what it is
+    (0.99966 → "99.97 %", 0.999996 → "99.9996 %")."""
+    if fraction is None or not np.isfinite(fraction):
+        return "n/a"
+    v = 100.0 * float(fraction)
+    for digits in range(2, 10):
+        text = f"{v:.{digits}f}"
+        if (float(text) < 100.0 or v >= 100.0) and (float(text) > 0.0 or v <= 0.0):
+            return f"{text} %"
+    return f"{v:.10g} %"
 
 
 def _save(fig, path: Path) -> None:
@@ -106,10 +158,13 @@ def plot_run(out_dir, result) -> list[Path]:
     written.append(out / "xy_path.png")
 
     panels = [
-        ("eta.png", {"η": eta, "η_d": eta_d}, ETA_NAMES, _UNITS_ETA, "η and η_d (thesis Fig. 4.2)"),
-        ("eta_error.png", {"η̃": e}, [f"{n}̃" for n in ETA_NAMES], _UNITS_ETA, "η̃ = η − η_d (thesis Fig. 4.3)"),
-        ("nu.png", {"ν": nu, "ν_d": nu_d}, NU_NAMES, _UNITS_NU, "ν and ν_d (thesis Fig. A.1)"),
-        ("nu_error.png", {"ν̃": nu - nu_d}, [f"{n}̃" for n in NU_NAMES], _UNITS_NU, "ν̃ = ν − ν_d (thesis Fig. A.2)"),
+        ("eta.png", {r"$\eta$": eta, r"$\eta_d$": eta_d}, ETA_NAMES, _UNITS_ETA,
+         r"$\eta$ and $\eta_d$ (thesis Fig. 4.2)"),
+        ("eta_error.png", {r"$\tilde{\eta}$": e}, [_tilde(n) for n in ETA_NAMES], _UNITS_ETA,
+         r"$\tilde{\eta} = \eta - \eta_d$ (thesis Fig. 4.3)"),
+        ("nu.png", {r"$\nu$": nu, r"$\nu_d$": nu_d}, NU_NAMES, _UNITS_NU, r"$\nu$ and $\nu_d$ (thesis Fig. A.1)"),
+        ("nu_error.png", {r"$\tilde{\nu}$": nu - nu_d}, [_tilde(n) for n in NU_NAMES], _UNITS_NU,
+         r"$\tilde{\nu} = \nu - \nu_d$ (thesis Fig. A.2)"),
         ("tau.png", {"applied": _cols(result, TAU_NAMES),
                      "commanded": _cols(result, ["tau_cmd_" + n[4:] for n in TAU_NAMES])},
          TAU_NAMES, _UNITS_TAU, "τ (thesis Fig. A.3)"),
@@ -128,13 +183,14 @@ def plot_run(out_dir, result) -> list[Path]:
     if result.theta_names:
         names = list(result.theta_names)
         th = _cols(result, [f"theta_hat_{n}" for n in names])
+        hat = r"$\hat{\theta}$"
         groups = {
-            "theta_M.png": ([n for n in names if n.startswith("M_")], "θ̂: entries of M (thesis Figs. A.4–A.9)"),
-            "theta_D_l.png": ([n for n in names if n.startswith("D_l_")], "θ̂: D_l (thesis Figs. A.10–A.15)"),
-            "theta_D_q.png": ([n for n in names if n.startswith("D_q_")], "θ̂: D_q (thesis Fig. A.16)"),
-            "theta_w.png": ([n for n in names if n.startswith("w_")], "θ̂: w (thesis Fig. A.17)"),
-            "theta_K_cd.png": ([n for n in names if n.startswith("K_cd_")], "θ̂: K_cd (thesis Fig. A.18)"),
-            "theta_g.png": ([n for n in names if "W" in n], "θ̂: restoring parameters (thesis Fig. A.19)"),
+            "theta_M.png": ([n for n in names if n.startswith("M_")], f"{hat}: entries of M (thesis Figs. A.4–A.9)"),
+            "theta_D_l.png": ([n for n in names if n.startswith("D_l_")], f"{hat}: D_l (thesis Figs. A.10–A.15)"),
+            "theta_D_q.png": ([n for n in names if n.startswith("D_q_")], f"{hat}: D_q (thesis Fig. A.16)"),
+            "theta_w.png": ([n for n in names if n.startswith("w_")], f"{hat}: w (thesis Fig. A.17)"),
+            "theta_K_cd.png": ([n for n in names if n.startswith("K_cd_")], f"{hat}: K_cd (thesis Fig. A.18)"),
+            "theta_g.png": ([n for n in names if "W" in n], f"{hat}: restoring parameters (thesis Fig. A.19)"),
         }
         for fname, (sel, title) in groups.items():
             if fname == "theta_M.png":
@@ -145,8 +201,9 @@ def plot_run(out_dir, result) -> list[Path]:
                     for c in range(6):
                         a, b = min(r, c) + 1, max(r, c) + 1
                         n = f"M_{a}{b}"
-                        ax.plot(t, th[:, names.index(n)], lw=1.0, label=f"M_{r + 1}{c + 1}")
-                    ax.set_ylabel(f"row {r + 1} ({DOF_NAMES[r]})")
+                        ax.plot(t, th[:, names.index(n)], lw=1.0, label=f"M_{r + 1}{c + 1} [{theta_unit(n)}]")
+                    row_units = ", ".join(dict.fromkeys(theta_unit(f"M_{min(r, c) + 1}{max(r, c) + 1}") for c in range(6)))
+                    ax.set_ylabel(f"row {r + 1} ({DOF_NAMES[r]}) [{row_units}]")
                     ax.grid(alpha=0.3)
                     ax.legend(fontsize=6, ncol=3)
                 for ax in axes[-1]:
@@ -157,7 +214,8 @@ def plot_run(out_dir, result) -> list[Path]:
             else:
                 fig, ax = plt.subplots(figsize=(9, 3.5))
                 for n in sel:
-                    ax.plot(t, th[:, names.index(n)], lw=1.0, label=n)
+                    ax.plot(t, th[:, names.index(n)], lw=1.0, label=f"{n} [{theta_unit(n)}]")
+                ax.set_ylabel(f"{hat} [{', '.join(dict.fromkeys(theta_unit(n) for n in sel))}]")
                 ax.set_xlabel("t [s]")
                 ax.grid(alpha=0.3)
                 ax.legend(fontsize=7, ncol=3)
@@ -221,6 +279,12 @@ def _plot_supervision(out: Path, result, t) -> Path:
     return out / "supervisor.png"
 
 
+#: the coverage raster's colours (RGBA): imaged cells green, cells not imaged red, both opaque enough
+#: to read on the grey seabed and in the legend's white box
+_IMAGED = (0.1, 0.65, 0.2, 0.5)
+_NOT_IMAGED = (0.85, 0.1, 0.1, 0.9)
+
+
 def _plot_survey(out: Path, result, t, eta) -> list[Path]:
     written = []
     seabed = result.extra.get("seabed")
@@ -229,32 +293,32 @@ def _plot_survey(out: Path, result, t, eta) -> list[Path]:
     fig, ax = plt.subplots(figsize=(8, 7))
     if seabed is not None and hasattr(seabed, "grid_xy"):
         X, Y, Z = seabed.grid_xy()
-        cs = ax.contourf(Y, X, Z, levels=20, cmap="viridis_r", alpha=0.85)
+        # the seabed in greys, so the coverage raster's colours stand out on it
+        cs = ax.contourf(Y, X, Z, levels=20, cmap="Greys", alpha=0.75)
         fig.colorbar(cs, ax=ax, label="seabed depth [m]")
     if cov is not None:
         cx, cy, covered = cov.cell_centres()
         ol = np.asarray(cov.outline())
         ax.plot(np.r_[ol[:, 1], ol[0, 1]], np.r_[ol[:, 0], ol[0, 0]], "k-", lw=1.2, label="survey rectangle")
-        # the raster itself, cell by cell (a quadrilateral mesh: any survey heading): imaged cells
-        # veiled in white, cells not imaged in red, each with a legend entry of its own
+        # the raster itself, cell by cell (a quadrilateral mesh: any survey heading): imaged cells in
+        # green, cells not imaged in red, each with a legend entry of its own in the same colour
         from matplotlib.colors import ListedColormap
         from matplotlib.patches import Patch
 
         state = np.where(covered, 1.0, 0.0)
-        ax.pcolormesh(cy, cx, state, shading="nearest", cmap=ListedColormap([(0.85, 0.1, 0.1, 0.9), (1, 1, 1, 0.55)]),
+        ax.pcolormesh(cy, cx, state, shading="nearest", cmap=ListedColormap([_NOT_IMAGED, _IMAGED]),
                       vmin=0.0, vmax=1.0, rasterized=True)
-        handles = [Patch(facecolor=(1, 1, 1, 0.55), edgecolor="0.4", label="imaged")]
+        handles = [Patch(facecolor=_IMAGED, edgecolor="0.2", label="imaged")]
         if not covered.all():
-            handles.append(Patch(facecolor=(0.85, 0.1, 0.1, 0.9), label="not imaged"))
+            handles.append(Patch(facecolor=_NOT_IMAGED, edgecolor="0.2", label="not imaged"))
     for i, ln in enumerate(lines):
         a, b = np.asarray(ln.start), np.asarray(ln.end)
-        ax.plot([a[1], b[1]], [a[0], b[0]], "w--", lw=0.8, label="survey lines" if i == 0 else None)
-    ax.plot(eta[:, 1], eta[:, 0], "r", lw=1.0, label="vehicle")
+        ax.plot([a[1], b[1]], [a[0], b[0]], ls="--", color="tab:orange", lw=0.8, label="survey lines" if i == 0 else None)
+    ax.plot(eta[:, 1], eta[:, 0], color="tab:blue", lw=1.0, label="vehicle")
     ax.set_xlabel("y (east) [m]")
     ax.set_ylabel("x (north) [m]")
     ax.set_aspect("equal", adjustable="datalim")
-    frac = result.metrics.get("coverage_fraction")
-    frac_text = "n/a" if frac is None else f"{frac:.2%}"
+    frac_text = percent(result.metrics.get("coverage_fraction"))
     ax.set_title(f"{literal(result.scenario.name)}: path over the seabed, coverage {frac_text}")
     ax.legend(handles=ax.get_legend_handles_labels()[0] + (handles if cov is not None else []),
               loc="upper right", fontsize=8)

@@ -17,12 +17,28 @@ from .scenario import Scenario, scenario_to_dict
 
 
 
-__all__ = ["RunResult", "write_events", "write_plots", "write_run"]
+__all__ = ["RunResult", "Plots", "write_events", "write_plots", "write_run"]
 
 
 @dataclass
 class RunResult:
-    """A closed-loop run: the labelled time series and the metrics."""
+    """A closed-loop run: the labelled time series and the metrics.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The scenario flown, resolved (overrides merged, every default filled in).
+    columns : list of str
+        The names of the time series' columns, as in timeseries.csv (``t`` in s first).
+    data : ndarray, shape (n_samples, len(columns))
+        One row per controller sample, SI units and radians.
+    metrics : dict
+        Every figure of metrics.json, computed from the true state and the true seabed.
+    theta_hat : ndarray, shape (49,), optional
+        The MRAC's final θ̂ (None for the NMPC).
+    folder : Path, optional
+        The run folder the result was written to (``rovctl.run(..., out=DIR)``), else None.
+    """
 
     scenario: Scenario
     columns: list
@@ -31,16 +47,73 @@ class RunResult:
     theta_hat: np.ndarray | None = None
     theta_names: tuple = ()
     extra: dict = field(default_factory=dict)
+    folder: Path | None = None
+
+    def __repr__(self) -> str:
+        done = self.metrics.get("mission_complete")
+        return (f"RunResult({self.scenario.name!r}: {self.data.shape[0]} samples x {len(self.columns)} columns, "
+                f"{self.metrics.get('duration_s', float('nan')):g} s, mission_complete={done}"
+                + (f", folder={str(self.folder)!r})" if self.folder is not None else ")"))
 
     def column(self, name: str) -> np.ndarray:
-        """One column of the time series by name."""
+        """One column of the time series by name, shape (n_samples,)."""
         return self.data[:, self.columns.index(name)]
 
     def frame(self):
-        """The time series as a pandas DataFrame (pandas is optional)."""
-        import pandas as pd
+        """The time series as a labelled pandas DataFrame.
 
-        return pd.DataFrame(self.data, columns=self.columns)
+        One row per controller sample and one column per timeseries.csv column, with the same names
+        (``t`` [s], ``x`` … ``r``, ``x_d`` …, ``tau_X`` …, ``altitude`` …): the table that
+        ``pandas.read_csv(folder / "timeseries.csv")`` reads back from the run folder.
+
+        Raises
+        ------
+        ModuleNotFoundError
+            pandas is not installed (it is an extra: ``pip install 'rovctl[pandas]'``).
+        """
+        try:
+            import pandas as pd
+        except ModuleNotFoundError:
+            raise ModuleNotFoundError("RunResult.frame() needs pandas: pip install 'rovctl[pandas]'",
+                                      name="pandas") from None
+        return pd.DataFrame(self.data, columns=list(self.columns))
+
+    def plot(self, out_dir=None) -> "Plots":
+        """Draw the run's plots, the figure set of ``rovctl run`` (:func:`rovctl.mission.report.plot_run`).
+
+        Parameters
+        ----------
+        out_dir : path-like, optional
+            The PNGs go to ``out_dir/plots``. Default: the run folder the result was written to
+            (:attr:`folder`), else a new temporary folder.
+
+        Returns
+        -------
+        Plots
+            {name: path of the PNG} (``"xy_path"``, ``"eta"``, …, for surveys ``"survey_map"`` and
+            ``"altitude"``); a notebook shows them inline.
+        """
+        if out_dir is None:
+            out_dir = self.folder if self.folder is not None else tempfile.mkdtemp(prefix="rovctl-plots-")
+        return Plots({p.stem: p for p in write_plots(self, out_dir)})
+
+
+class Plots(dict):
+    """A run's plots: {name: path of the PNG}. A notebook (IPython) shows them inline, one under another."""
+
+    def _repr_html_(self) -> str:
+        import base64
+        import html
+
+        parts = []
+        for name, path in self.items():
+            if not Path(path).is_file():  # removed since it was drawn
+                parts.append(f"<p><b>{html.escape(name)}</b> ({html.escape(str(path))}: no longer there)</p>")
+                continue
+            data = base64.b64encode(Path(path).read_bytes()).decode()
+            parts.append(f"<p><b>{html.escape(name)}</b> ({html.escape(str(path))})<br>"
+                         f"<img src=\"data:image/png;base64,{data}\" style=\"max-width:100%\"></p>")
+        return "".join(parts)
 
 
 def write_run(result: RunResult, out_dir, plots: bool = True, save_theta=None) -> Path:

@@ -6,8 +6,10 @@ campaigns), checks every key and builds a frozen :class:`Scenario`. Tables owned
 modules' config classes at load time, so an unknown key anywhere fails before anything runs.
 
 Paths inside a scenario (``model``, ``theta_hat_init``, ``controller.nmpc.config``, seabed files) are
-relative to the scenario file; the resolved dump (:func:`scenario_to_dict`) writes them absolute, so a
-run folder's ``scenario.toml`` loads again from anywhere on that machine.
+relative to the scenario file, and paths typed where the user stands (``--set KEY=VALUE``, ``set=``
+from Python: :func:`dotted_overrides`) relative to the current working directory; the resolved dump
+(:func:`scenario_to_dict`) writes them absolute, so a run folder's ``scenario.toml`` loads again from
+anywhere on that machine.
 
 The scenario's own tables are declared once below (:data:`SCENARIO`, :data:`RATES`, …, with
 :class:`rovctl.config.Schema`); the other modules declare theirs beside their config classes, and
@@ -25,13 +27,14 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..config import (REQUIRED, Field, Schema, Table, boolean, choice, integer, list_of, mapping, markdown_tables,
-                     number, path, string, table, vector)
+                     number, path, relative_base, string, table, typed_here, vector)
 from ..errors import InputError
 from ..io import read_toml
 from ..control.mrac import MRACConfig
 from ..vessel.params import STATE_NAMES, VesselParameters, load_vessel
 
-__all__ = ["Scenario", "SensorConfig", "PlantConfig", "FaultConfig", "load_scenario", "merge", "scenario_to_dict",
+__all__ = ["Scenario", "SensorConfig", "PlantConfig", "FaultConfig", "load_scenario", "merge", "dotted_overrides",
+           "scenario_to_dict",
            "scenario_field", "schema_markdown", "write_schema_docs", "documented_schemas", "SCENARIO_SCHEMAS",
            "MAX_DURATION", "DOCS_BEGIN", "DOCS_END"]
 
@@ -45,6 +48,47 @@ def merge(base: Mapping, overrides: Mapping) -> dict:
         else:
             out[k] = copy.deepcopy(v)
     return out
+
+
+def dotted_overrides(items, key: str = "--set") -> dict:
+    """Dotted scenario keys and their values as the nested overrides :func:`load_scenario` merges.
+
+    The one reading of ``rovctl run --set KEY=VALUE`` (the CLI parses VALUE as TOML first) and of
+    ``rovctl.run(..., set={KEY: VALUE})``: ``{"current.speed": 0.3, "scenario.duration": 60.0}``
+    becomes ``{"current": {"speed": 0.3}, "scenario": {"duration": 60.0}}``.
+
+    Parameters
+    ----------
+    items : mapping or iterable of (str, value)
+        Dotted keys (``"controller.mrac.gamma"``) and their values, applied in order. A later key
+        replaces an earlier value; a table value (a mapping) merges with the keys set inside it before.
+    key : str
+        What the errors name as the key (``"--set"`` on the command line, ``"set"`` from Python).
+
+    Raises
+    ------
+    InputError
+        A key that is not a dotted string, has an empty part, or descends into a key that an earlier
+        item set to a value.
+    """
+    over: dict = {}
+    for dotted, val in (items.items() if isinstance(items, Mapping) else items):
+        if not isinstance(dotted, str):
+            raise InputError(f"keys are dotted strings such as 'current.speed', got {dotted!r}", key=key)
+        parts = dotted.strip().split(".")
+        if not all(parts):
+            raise InputError(f"bad key {dotted!r}", key=key)
+        node = over
+        for i, part in enumerate(parts[:-1]):
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise InputError(f"{'.'.join(parts[:i + 1])} was set to a value by an earlier {key}, so "
+                                 f"{dotted.strip()!r} cannot set a key inside it", key=key)
+        val = typed_here(val)  # typed where the user stands: a relative file name is read from the cwd
+        if isinstance(val, Mapping) and isinstance(node.get(parts[-1]), dict):
+            val = merge(node[parts[-1]], val)  # a table merges with earlier keys inside it
+        node[parts[-1]] = val
+    return over
 
 
 # --------------------------------------------------------------------------------------------
@@ -135,11 +179,12 @@ FAULTS = Schema("faults", {
 }, doc="faults")
 
 CONTROLLER = Schema("controller", {
-    "type": choice(("mrac", "nmpc"), "mrac", "the controller"),
+    "type": choice(("mrac", "nmpc", "pid"), "mrac", "the controller (pid: the fixed-gain baseline)"),
     "state": choice(("true", "measured", "observer"), "true", "the state the controller sees"),
     "theta": mapping(number(), doc="the controller's model: θ values by name replacing the vessel file's"),
     "mrac": Field("any", None, "the MRAC (see [controller.mrac])"),
     "nmpc": Field("any", None, "the NMPC (see [controller.nmpc])"),
+    "pid": Field("any", None, "the fixed-gain baseline (see [controller.pid])"),
 }, doc="the controller")
 
 NMPC_REF = Schema("controller.nmpc", {
@@ -180,6 +225,7 @@ def documented_schemas() -> tuple:
     from ..studies.excitation import EXCITATION
     from ..guidance import GUIDANCE
     from ..control.mrac import MRAC_SCHEMA
+    from ..control.baseline import PID_SCHEMA
     from ..control.nmpc import NMPC_SCHEMA
     from ..control.observer import OBSERVER
     from ..vessel.params import VESSEL
@@ -188,7 +234,7 @@ def documented_schemas() -> tuple:
     from .survey import SURVEY
     from ..world.umbilical import UMBILICAL
 
-    return SCENARIO_SCHEMAS + (SUPERVISOR, MRAC_SCHEMA, ALLOCATION, GUIDANCE, EXCITATION, SURVEY,
+    return SCENARIO_SCHEMAS + (SUPERVISOR, MRAC_SCHEMA, PID_SCHEMA, ALLOCATION, GUIDANCE, EXCITATION, SURVEY,
                                *SEABED_SCHEMAS.values(), OBSERVER, CURRENT, UMBILICAL, NMPC_SCHEMA, VESSEL,
                                CAMPAIGN_TABLE, SUMMARY_TABLE)
 
@@ -354,9 +400,15 @@ class FaultConfig:
     lateral_mapping: str = "own"
     sonar_outages: tuple = ()
 
-    def sonar_out(self, t: float) -> bool:
-        """Whether the sonars are silent at time ``t``."""
-        return any(a <= t < b for a, b in self.sonar_outages)
+    def sonar_out(self, t):
+        """Whether the sonars are silent at time ``t`` (a float: a bool; an array of times: a bool array)."""
+        if np.ndim(t) == 0:
+            return any(a <= t < b for a, b in self.sonar_outages)
+        t = np.asarray(t, float)
+        out = np.zeros(t.shape, bool)
+        for a, b in self.sonar_outages:
+            out |= (a <= t) & (t < b)
+        return out
 
     @classmethod
     def from_dict(cls, d, source, params: VesselParameters) -> "FaultConfig":
@@ -433,6 +485,7 @@ class Scenario:
     theta_hat_init_path: str | None = None
     controller_theta: dict = field(default_factory=dict)
     excitation: Any = None
+    pid: Any = None
     origin: np.ndarray = field(default_factory=lambda: np.zeros(2))
     raw: dict = field(default_factory=dict)
     input_files: tuple = ()
@@ -478,7 +531,7 @@ def _resolve(base: Path, p: str | None) -> str | None:
     if p is None:
         return None
     q = Path(p)
-    return str(q if q.is_absolute() else (base / q))
+    return str(q if q.is_absolute() else (relative_base(p, base) / q))
 
 
 def load_scenario(path, overrides: Mapping | None = None, _raw: Mapping | None = None,
@@ -570,6 +623,13 @@ def load_scenario(path, overrides: Mapping | None = None, _raw: Mapping | None =
     nt = Table(ctl["nmpc"], src, "controller.nmpc")
     if nt.data or controller_type == "nmpc":
         nmpc_cfg = _load_nmpc(nt, base, src)
+    pid_cfg = None
+    if ctl["pid"] or controller_type == "pid":
+        from ..control.baseline import PIDConfig
+
+        # the automatic gains resolved from the vessel, so the resolved scenario.toml holds the numbers flown
+        pid_cfg = PIDConfig.from_dict(ctl["pid"], src).for_vessel(
+            params, controller_theta, plant.tau_max if plant.actuation == "generalised" else None, controller_dt)
 
     from ..control.allocation import AllocationConfig
     from ..guidance import GuidanceConfig
@@ -650,6 +710,7 @@ def load_scenario(path, overrides: Mapping | None = None, _raw: Mapping | None =
         state_source=state_source,
         mrac=mrac_cfg,
         nmpc=nmpc_cfg,
+        pid=pid_cfg,
         allocation=allocation,
         guidance=guidance,
         sensors=sensors,
@@ -726,6 +787,8 @@ def scenario_to_dict(s: Scenario) -> dict:
         wp["y"] = [v + float(s.origin[1]) for v in wp["y"]]
     if s.mrac is not None:
         out["controller"]["mrac"] = _plain(s.mrac)
+    if s.pid is not None:
+        out["controller"]["pid"] = _plain(s.pid)
     if s.nmpc is not None:  # the set-up file it was read from, then every value (overrides included)
         out["controller"]["nmpc"] = {**NMPC_REF.dump({"config": s.nmpc.source}), **_plain(s.nmpc)}
     if s.guidance is None:

@@ -28,9 +28,9 @@ from .scenario import Scenario, load_scenario
 from .supervisor import MODES, Supervisor, SupervisorConfig, needed_dofs_actuated
 
 from ..vessel.plant import Plant, ThrusterChain
-from ..vessel.thrusters import force_bounds
+from ..vessel.thrusters import first_sway_loss, force_bounds, sway_lost
 from .results import RunResult, write_run
-from .metrics import _supervision_metrics, _waypoint_counts, compute_metrics
+from .metrics import _supervision_metrics, _waypoint_counts, compute_metrics, sonar_metrics
 from .loop import Actuation, BottomFollowing, Navigation, Recorder, Sensors
 from ..vessel.model import wrap_angle
 
@@ -93,6 +93,18 @@ def _mrac(s: Scenario, ctrl_model: VesselModel, native: bool):
     else:
         th0 = None
     return MRAC(ctrl_model, s.mrac, s.controller_dt, theta_hat0=th0, native=native)
+
+
+def _pid(s: Scenario, ctrl_model: VesselModel, native: bool, failed0, generalised: bool):
+    """The fixed-gain baseline: its anti-windup knows each DOF's reach (±tau_max of generalised actuation, or
+    what the working thrusters give in that DOF alone, recomputed at each failure by ``set_failed``)."""
+    from ..control.baseline import PID
+
+    if generalised:
+        return PID(ctrl_model, s.pid, s.controller_dt, theta=_controller_theta(s, ctrl_model),
+                   tau_bounds=(-s.plant.tau_max, s.plant.tau_max), native=native)
+    return PID(ctrl_model, s.pid, s.controller_dt, theta=_controller_theta(s, ctrl_model), params=s.params,
+               failed=failed0, native=native)
 
 
 def preflight(s: Scenario) -> list[str]:
@@ -195,15 +207,15 @@ def _run_compiled(s: Scenario, progress: bool) -> RunResult:
     controller = _mrac(s, ctrl_model, native=False)
     guidance, _ = _guidance(s, ctrl_model, None)
     plant = Plant(plant_model, theta_true, np.concatenate([s.eta0, s.nu0]), s.plant_dt, dt, native=False)
-    loop = ThesisLoop(guidance, controller, plant, s.plant.tau_max, dt)
+    loop = ThesisLoop(guidance, controller, plant, s.plant.tau_max, dt, scenario=s)
     n_max = int(np.floor(s.duration / dt + 1e-9)) + 1
     settle = int(round(s.settle_time / dt))
     chunks, n, stop = [], 0, n_max
     bar = None
     if progress:
-        from tqdm import tqdm
+        from .progress import MissionBar
 
-        bar = tqdm(total=round(s.duration), unit="sim s", desc=s.name, leave=False)
+        bar = MissionBar(s, guidance)  # over the planned mission, not the duration bound
     nth = ctrl_model.n_theta
     i_done = 12 + 6 + 6 + 6 + nth + 1 + 6
     loop0 = time.perf_counter()
@@ -217,10 +229,10 @@ def _run_compiled(s: Scenario, progress: bool) -> RunResult:
                     stop = min(n_max, n + int(hit[0]) + settle + 1)
             n += rows.shape[0]
             if bar is not None:
-                bar.update(min(n, stop) * dt - bar.n if min(n, stop) * dt > bar.n else 0)
+                bar.to(min(n, stop) * dt)
     finally:
         if bar is not None:
-            bar.close()
+            bar.close(min(n, stop) * dt)
     rows = np.vstack(chunks)[:stop]
     loop_time = time.perf_counter() - loop0
     cols, _ = _columns(s, ctrl_model.theta_names, observer=False)
@@ -252,7 +264,8 @@ class _FailureSchedule:
     """What the Python engine does at each failure, worked out before a run from the scenario's faults.
 
     The same rules in the same order as :func:`_run_python`: a thruster due at ``t_f`` fails at the first
-    sample k with k·dt + 1e-9 ≥ t_f; a lateral failure switches the MRAC to its underactuated law and the
+    sample k with k·dt + 1e-9 ≥ t_f; a failure that takes sway (:func:`~rovctl.vessel.thrusters.sway_lost`
+    of T: Minerva's lateral thruster, or any vessel's) switches the MRAC to its underactuated law and the
     guidance to the shadow ILOS; a failure that leaves a needed DOF without authority sets the supervisor's
     ``actuation_lost`` at that sample (``lost``: [(k, why)]). Held as change points — memory follows the
     number of faults, never the duration — and expanded per block of samples by :meth:`block`.
@@ -264,9 +277,11 @@ class _FailureSchedule:
         s, dt, chain = L.s, L.dt, L.act.chain
         names = list(chain.names)
         mask = chain.failed.astype(float)
-        under = 1.0 if (s.guidance is not None and s.guidance.type == "ilos" or "lateral" in L.failed0) else 0.0
+        # sway lost by the failures (a property of T: vessel.thrusters.sway_lost), e.g. Minerva's lateral
+        ilos_guidance = s.guidance is not None and s.guidance.type == "ilos"
+        under = 1.0 if (ilos_guidance or sway_lost(chain.T, mask > 0.5)) else 0.0
         ilos_active = isinstance(L.guidance, IntegralLOSGuidance)
-        switch = L.ilos is not None  # a shadow ILOS waits for a lateral failure
+        switch = L.ilos is not None  # a shadow ILOS waits for a failure that takes sway
         self.points = [(0, mask.copy(), 0.0, under)]  # (first sample, failed mask, lateral, under)
         self.lost_at: dict = {}
         self.lost: list = []
@@ -291,7 +306,7 @@ class _FailureSchedule:
             while k * dt + 1e-9 < tf:
                 k += 1
             mask[names.index(name)] = 1.0
-            if name == "lateral":
+            if sway_lost(chain.T, mask > 0.5):
                 under = 1.0
                 if switch:
                     lateral, ilos_active, switch = 1.0, True, False
@@ -309,8 +324,45 @@ class _FailureSchedule:
         failed = np.array([p[1] for p in self.points])[idx]
         lateral = np.array([p[2] for p in self.points])[idx]
         under = np.array([p[3] for p in self.points])[idx]
-        act_lost = np.array([self.lost_at.get(int(j), 0.0) for j in k])
+        act_lost = np.zeros(len(k))
+        for j in self.lost_at:  # the samples at which a needed DOF lost its authority (a handful per run)
+            if k0 <= j < k1:
+                act_lost[j - k0] = 1.0
         return failed, lateral, under, act_lost
+
+
+def _first_stop(rows, R, n, stop, done_at, dt, settle):
+    """The Python engine's stops over a chunk of rows (samples n …), in its order per sample: the supervisor
+    finished, the mission done (in mission mode) and ``settle`` s passed (None: never), divergence.
+    Returns the new (stop, done_at): stop is the first sample not run (unchanged if none is due)."""
+    m = min(rows.shape[0], stop - n)
+    if m <= 0:
+        return stop, done_at
+    j = np.arange(m)
+    t = (n + j) * dt
+    finished = rows[:m, R["finished"]][:, 0] > 0.5
+    if done_at is None:
+        done = (rows[:m, R["done"]][:, 0] > 0.5) & (rows[:m, R["mode"]][:, 0] < 0.5)
+        first = np.flatnonzero(done & ~(np.cumsum(finished) > 0))
+        # done_at is set at sample j only if no earlier stop came first: checked below with the stop mask
+    else:
+        first = np.empty(0, int)
+    done_j = int(first[0]) if first.size else None
+    new_done = done_at if done_at is not None else (t[done_j] if done_j is not None else None)
+    settled = np.zeros(m, bool)
+    if new_done is not None and settle is not None:
+        settled = t - new_done >= settle
+        if done_at is None:
+            settled &= j >= done_j
+    diverged = rows[:m, R["x_next_finite"]][:, 0] < 0.5
+    hit = np.flatnonzero(finished | settled | diverged)
+    if hit.size:
+        jh = int(hit[0])
+        # done_at only counts if it was reached at or before the stop sample
+        if done_at is None and (done_j is None or done_j > jh):
+            new_done = None
+        return n + jh + 1, new_done
+    return stop, new_done
 
 
 def _run_compiled_survey(s: Scenario, progress: bool) -> RunResult:
@@ -328,9 +380,9 @@ def _run_compiled_survey(s: Scenario, progress: bool) -> RunResult:
     n_chunk = loop.chunk
     bar = None
     if progress:
-        from tqdm import tqdm
+        from .progress import MissionBar
 
-        bar = tqdm(total=round(s.duration), unit="sim s", desc=s.name, leave=False)
+        bar = MissionBar(s, L.guidance)  # over the planned mission, not the duration bound
     chunks, n, stop, done_at = [], 0, n_max, None
     settle = s.settle_time
     loop0 = time.perf_counter()
@@ -343,14 +395,14 @@ def _run_compiled_survey(s: Scenario, progress: bool) -> RunResult:
             u[U["t"]] = t
             ping = (k % bottom.every == 0) & inside
             u[U["ping"]] = ping
-            u[U["outage"]] = [float(bool(s.faults.sonar_out(tk))) for tk in t]
+            u[U["outage"]] = s.faults.sonar_out(t)
             n_ping = int(np.count_nonzero(ping))
             if n_ping:
                 noise, dropout = bottom.draw(n_ping)
                 u[U["noise"].start:U["noise"].stop, ping] = noise.T
                 u[U["dropout"].start:U["dropout"].stop, ping] = dropout.T
             if L.current is not None:  # v_c(t + dt) of each sample, stepped by the current itself
-                u[U["vc_next"]] = np.array([L.current.step(dt) for _ in range(n_chunk)]).T
+                u[U["vc_next"]] = L.current.steps(dt, n_chunk)
             failed, lateral, under, act_lost = faults.block(n, n + n_chunk)
             u[U["failed"]] = failed.T
             u[U["lateral"]] = lateral
@@ -360,28 +412,13 @@ def _run_compiled_survey(s: Scenario, progress: bool) -> RunResult:
             rows = loop.run_chunk(u)
             chunks.append(rows)
             # the Python engine's stops, in its order: supervisor finished, mission done + settle, divergence
-            for j in range(n_chunk):
-                kj = n + j
-                if kj >= stop:
-                    break
-                r = rows[j]
-                if r[R["finished"]][0] > 0.5:
-                    stop = kj + 1
-                    break
-                if r[R["done"]][0] > 0.5 and r[R["mode"]][0] < 0.5 and done_at is None:
-                    done_at = kj * dt
-                if done_at is not None and s.stop_when_done and kj * dt - done_at >= settle:
-                    stop = kj + 1
-                    break
-                if r[R["x_next_finite"]][0] < 0.5:
-                    stop = kj + 1
-                    break
+            stop, done_at = _first_stop(rows, R, n, stop, done_at, dt, settle if s.stop_when_done else None)
             n += n_chunk
             if bar is not None:
-                bar.update(max(0, round(min(n, stop) * dt) - bar.n))
+                bar.to(min(n, stop) * dt)
     finally:
         if bar is not None:
-            bar.close()
+            bar.close(min(n, stop) * dt)
     rows = np.vstack(chunks)[:stop]
     loop_time = time.perf_counter() - loop0
     nrow = rows.shape[0]
@@ -424,6 +461,7 @@ def _run_compiled_survey(s: Scenario, progress: bool) -> RunResult:
     metrics.update({"engine": "compiled", "loop_time_s": loop_time, "solver_failures": 0,
                     "sensor_dropouts": L.sensors.n_dropouts,
                     "diverged": bool(rows[-1, R["x_next_finite"]][0] < 0.5)})
+    metrics.update(sonar_metrics(np.concatenate(bottom.dropped), log.shape[0], bottom.every, bottom.sonar.n))
     _supervision_metrics(metrics, log, cols, sup, s, dt)
     return RunResult(scenario=s, columns=cols, data=log, metrics=metrics, theta_hat=rows[-1, R["th_next"]].copy(),
                      theta_names=tuple(theta_names),
@@ -525,13 +563,16 @@ def _assemble(s: Scenario, native: bool) -> _Loop:
     failed0 = tuple(n for n, tf in s.faults.failures if tf <= 0.0)
     allocator = make_allocator(s.params, s.allocation, dt=s.thrust_dt)
     controller = _controller(s, ctrl_model, native, failed0, generalised)
-    act = Actuation(s, allocator, chain, controller.outputs)
+    act = Actuation(s, allocator, chain, controller.outputs, native=native)
+    if s.controller_type == "pid":  # the PID's anti-windup reads the allocation's shortfall
+        controller.bind_actuation(act)
     supervisor = Supervisor(s.supervisor or SupervisorConfig(), s.settle_time, dt, native=native)
     for n in failed0:
         act.fail(n)
-    if "lateral" in failed0 and ilos is not None:
+    sway_lost0 = sway_lost(chain.T, chain.failed)  # failed from the start, sway gone (Minerva's lateral)
+    if sway_lost0 and ilos is not None:
         guidance, ilos = ilos, None
-    if (s.guidance is not None and s.guidance.type == "ilos" or "lateral" in failed0) and hasattr(
+    if (s.guidance is not None and s.guidance.type == "ilos" or sway_lost0) and hasattr(
             controller, "set_underactuated"):
         controller.set_underactuated(True)
     pending_faults = sorted((tf, n) for n, tf in s.faults.failures if tf > 0.0)
@@ -581,9 +622,9 @@ def _run_python(s: Scenario, progress: bool, native: bool) -> RunResult:
 
     bar = None
     if progress:
-        from tqdm import tqdm
+        from .progress import MissionBar
 
-        bar = tqdm(total=round(s.duration), unit="sim s", desc=s.name, leave=False)
+        bar = MissionBar(s, guidance)  # over the planned mission, not the duration bound
     k = 0
     loop0 = time.perf_counter()
     try:
@@ -595,7 +636,7 @@ def _run_python(s: Scenario, progress: bool, native: bool) -> RunResult:
                 act.fail(name)
                 if hasattr(controller, "set_failed"):
                     controller.set_failed(tuple(sorted(set(getattr(controller, "failed", ())) | {name})))
-                if name == "lateral":
+                if sway_lost(act.chain.T, act.chain.failed):  # the schedule's rule, a property of T
                     guidance, ilos = (ilos, None) if ilos is not None else (guidance, None)
                     if hasattr(controller, "set_underactuated"):
                         controller.set_underactuated(True)
@@ -631,6 +672,9 @@ def _run_python(s: Scenario, progress: bool, native: bool) -> RunResult:
             # controller (NMPC) is solved only when a command is sent
             solve_now = controller.outputs == "tau" or k % thrust_every == 0
             if solve_now:
+                if nav.observer is not None and s.controller_type == "nmpc":
+                    # offset-free NMPC: the EKF's bias is the disturbance estimate (no second estimator)
+                    controller.set_disturbance(nav.observer.bias_tau)
                 out = controller.step(t, x_ctrl, ref)
             if k % thrust_every == 0:
                 act.command(out)
@@ -664,10 +708,10 @@ def _run_python(s: Scenario, progress: bool, native: bool) -> RunResult:
             if not np.all(np.isfinite(plant.x)):
                 break
             if bar is not None and int((k + 1) * dt) > int(k * dt):
-                bar.update(1)
+                bar.to((k + 1) * dt)
     finally:
         if bar is not None:
-            bar.close()
+            bar.close(k * dt)
         if tether is not None:
             tether.close()
     data = rec.rows(k + 1)
@@ -679,6 +723,9 @@ def _run_python(s: Scenario, progress: bool, native: bool) -> RunResult:
     metrics.update({"engine": "python", "loop_time_s": loop_time, "solver_failures": solver_failures,
                     "sensor_dropouts": sensors.n_dropouts,
                     "diverged": bool(not np.all(np.isfinite(plant.x)))})
+    if bottom is not None:
+        metrics.update(sonar_metrics(np.concatenate(bottom.dropped) if bottom.dropped else np.zeros(0),
+                                     data.shape[0], bottom.every, bottom.sonar.n))
     if nav.observer is not None:
         i, j = cols.index("x_hat"), cols.index("x")
         err = data[:, i:i + 12] - data[:, j:j + 12]
@@ -709,7 +756,8 @@ def _survey_seabed(s: Scenario, guidance, ilos, rng_seabed):
 
 
 def _guidance(s: Scenario, ctrl_model: VesselModel, lines):
-    """The guidance object, and the shadow integral LOS that takes over if the lateral thruster fails."""
+    """The guidance object, and the shadow integral LOS that takes over if a failure takes sway
+    (:func:`rovctl.vessel.thrusters.sway_lost`: Minerva's lateral thruster, or any vessel's)."""
     from ..guidance import make_guidance
 
     if s.excitation is not None:
@@ -718,7 +766,8 @@ def _guidance(s: Scenario, ctrl_model: VesselModel, lines):
         return ExcitationReference(s.excitation, s.eta0, ctrl_model.J_inverse), None
     guidance = make_guidance(s.guidance, s.eta0, lines=lines)
     ilos = None
-    if s.guidance.type == "los" and any(n == "lateral" for n, _ in s.faults.failures):
+    in_order = [n for n, _ in sorted(s.faults.failures, key=lambda f: f[1])]
+    if s.guidance.type == "los" and first_sway_loss(s.plant_params, in_order) is not None:
         import dataclasses
 
         # stepped from the start, so its line progress is current when it takes over
@@ -729,6 +778,8 @@ def _guidance(s: Scenario, ctrl_model: VesselModel, lines):
 def _controller(s: Scenario, ctrl_model: VesselModel, native: bool, failed0, generalised: bool):
     if s.controller_type == "mrac":
         return _mrac(s, ctrl_model, native)
+    if s.controller_type == "pid":
+        return _pid(s, ctrl_model, native, failed0, generalised)
     from ..control.nmpc import NMPCController
 
     nmpc = NMPCController(ctrl_model, s.nmpc, failed=() if generalised else failed0,
@@ -768,6 +819,25 @@ def _record_survey(rec: Recorder, k, s: Scenario, seabed, bottom: BottomFollowin
             rec.put(k, "cross_track_est", ref.cross_track)
 
 
+def _moved_rows(poses, step) -> np.ndarray:
+    """Indices of the rows of ``poses`` (m, k) drawn by the rule "the first row with a finite last column,
+    then each such row that differs from the last one drawn by more than ``step`` (k,) in some column".
+
+    A sequential rule, evaluated row by row on plain floats: ≈ 3 µs a row, less than numpy's per-call
+    overhead when a row is drawn every few samples (measured: 0.06 s against 0.15–0.4 s block-wise for the
+    default survey's 19 400 rows).
+    """
+    step = [float(c) for c in step]
+    drawn, last = [], None
+    for i, pose in enumerate(poses.tolist()):
+        if not math.isfinite(pose[-1]):
+            continue
+        if last is None or max(abs(a - b) / c for a, b, c in zip(pose, last, step)) > 1.0:
+            drawn.append(i)
+            last = pose
+    return np.asarray(drawn, int)
+
+
 def coverage_from_log(data, cols, s: Scenario, seabed):
     """The camera coverage raster of a survey, drawn from the logged true poses and altitudes.
 
@@ -781,15 +851,8 @@ def coverage_from_log(data, cols, s: Scenario, seabed):
     coverage = s.survey.coverage_raster()
     i_x, i_alt = cols.index("x"), cols.index("altitude")
     poses = np.column_stack([data[:, i_x:i_x + 6], data[:, i_alt]])
-    step = _COVERAGE_STEP.tolist()
-    drawn, last = [], None
-    for i, pose in enumerate(poses.tolist()):  # plain floats: a sequential rule over every row
-        if not math.isfinite(pose[6]):
-            continue
-        if last is None or max(abs(a - b) / c for a, b, c in zip(pose, last, step)) > 1.0:
-            drawn.append(i)
-            last = pose
-    if drawn:
+    drawn = _moved_rows(poses, _COVERAGE_STEP)
+    if drawn.size:
         P = poses[drawn]
         coverage.update_many(P[:, :6], P[:, 6], s.params.camera, seabed.gradient(P[:, 0], P[:, 1]),
                              R=rotations(P[:, 3:6]))

@@ -66,6 +66,7 @@ import numpy as np
 from ..config import Schema, boolean, number
 from ..guidance import Reference
 from ..guidance.reference import REFERENCE_LAYOUT, REFERENCE_SIZE, reference_from_vector, reference_vector
+from ..vessel.thrusters import SWAY_FREE_DOFS, dofs_actuated
 
 __all__ = ["SUPERVISOR", "SupervisorConfig", "Supervisor", "MODES", "CONDITIONS", "EVENTS", "SUPERVISOR_STATE",
            "initial_state", "needed_dofs_actuated", "supervisor_step_function"]
@@ -178,15 +179,13 @@ def needed_dofs_actuated(T, failed_mask, needs_sway: bool) -> tuple[bool, list[s
     lost : list of str
         Empty when ``ok``; else the needed DOFs no working thruster acts on at all, or, when each
         has some authority but not independently of the others, every needed DOF.
+
+    Notes
+    -----
+    The rule is :func:`rovctl.vessel.thrusters.dofs_actuated` on the path follower's DOFs (surge,
+    sway, heave, yaw; without sway under integral LOS): a property of T, the same for every vessel.
     """
-    names = ("surge", "sway", "heave", "roll", "pitch", "yaw")
-    rows = [0, 1, 2, 5] if needs_sway else [0, 2, 5]
-    sub = np.asarray(T, float)[rows][:, ~np.asarray(failed_mask, bool)]
-    scale = max(1.0, float(np.abs(T).max()))
-    if sub.shape[1] >= len(rows) and np.linalg.matrix_rank(sub, tol=1e-9 * scale) == len(rows):
-        return True, []
-    none = [names[r] for r, row in zip(rows, sub) if not np.any(np.abs(row) > 1e-9 * scale)]
-    return False, none or [names[r] for r in rows]
+    return dofs_actuated(T, failed_mask, (0, 1, 2, 5) if needs_sway else SWAY_FREE_DOFS)
 
 
 # ---------------------------------------------------------------------------------------------

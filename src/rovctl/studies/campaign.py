@@ -63,7 +63,7 @@ dimension                         override key                           meaning
                                                                          false: not overridden
                                                                          (the scenario's own)
 ``lateral_failure_time``          (with ``lateral_failure``)             s (default 300)
-``controller``                    ``controller.type``                    "mrac" or "nmpc"
+``controller``                    ``controller.type``                    "mrac", "nmpc" or "pid"
 ================================  =====================================  ==========================
 
 ``[fixed]`` holds further overrides (any scenario key, e.g. ``plant = { umbilical = "moordyn" }``),
@@ -108,12 +108,13 @@ with one line naming what changed (exit code 2) before anything runs or is writt
 run function of your own (``run_fn``), which rovctl cannot look into, only the base scenario's
 bytes are recorded.
 
-``DIR/summary.json``: success rate, metric statistics, the worst runs with their seeds and
-overrides to re-run them — like results.csv a function of the campaign and its inputs only, so the
-same campaign run here or on any Dask cluster writes the same bytes; ``DIR/timings.json``: what
-measures the machine and the invocation (statistics of timings.csv, runs executed, elapsed time,
-workers or scheduler); ``DIR/success.png``, ``DIR/metrics.png``, ``DIR/worst.png`` (user strings
-such as the campaign name are drawn literally, never as mathtext).
+``DIR/summary.json``: success rate, metric statistics, the worst runs with their seeds, overrides and
+``rerun`` (a Python expression, ``rovctl.run(...)``, that flies the run again and returns its
+RunResult) — like results.csv a function of the campaign and its inputs only, so the same campaign
+run here or on any Dask cluster writes the same bytes; ``DIR/timings.json``: what measures the machine
+and the invocation (statistics of timings.csv, runs executed, elapsed time, workers or scheduler);
+``DIR/success.png``, ``DIR/metrics.png``, ``DIR/worst.png`` (user strings such as the campaign name are
+drawn literally, never as mathtext).
 
 Size
 ----
@@ -160,6 +161,7 @@ __all__ = [
     "run_campaign",
     "read_results",
     "summarize",
+    "rerun_expression",
     "summarize_timings",
     "plot_campaign",
 ]
@@ -1061,6 +1063,7 @@ def summarize(campaign: Campaign, out_dir, max_runs: int | None = None) -> dict:
             "error": r.get("error", ""),
             "values": dict(spec.values),
             "overrides": spec.overrides,
+            "rerun": rerun_expression(campaign.scenario, spec.overrides, spec.seed),
         }
         if campaign.worst_metric:
             entry[campaign.worst_metric] = _as_float(r.get(campaign.worst_metric, ""))
@@ -1081,8 +1084,21 @@ def summarize(campaign: Campaign, out_dir, max_runs: int | None = None) -> dict:
         "metrics": stats,
         "worst_metric": campaign.worst_metric,
         "worst_runs": worst,
-        "rerun": "rovctl.mission.simulate.run_sampled(scenario, worst_runs[i].overrides, worst_runs[i].seed)",
+        "rerun": "worst_runs[i].rerun is a Python expression that flies run i again (after `import rovctl`) and "
+                 "returns its RunResult: the same seed and overrides, so the same metrics as its results.csv row",
     }
+
+
+def rerun_expression(scenario, overrides: Mapping, seed: int) -> str:
+    """The Python expression that flies one campaign run again and returns its
+    :class:`~rovctl.mission.results.RunResult`: ``rovctl.run(SCENARIO, set={dotted keys..., "scenario.seed": SEED})``.
+
+    It flies what :func:`rovctl.mission.simulate.run_sampled` flew: the scenario, the run's overrides
+    as the dotted keys of ``rovctl run --set``, and the run's seed.
+    """
+    keys = {k: v for k, v in _flatten(overrides).items() if k != "scenario.seed"}
+    keys["scenario.seed"] = int(seed)
+    return f"rovctl.run({str(scenario)!r}, set={keys!r})"
 
 
 def summarize_timings(campaign: Campaign, out_dir, max_runs: int | None = None) -> dict:
@@ -1148,7 +1164,8 @@ def plot_campaign(out_dir) -> list[Path]:
     n = max(1, len(metrics))
     ncol = min(3, n)
     nrow = int(math.ceil(n / ncol))
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4 * ncol, 3 * nrow), squeeze=False)
+    # constrained layout keeps the figure title above the panels' own titles (tight_layout ignores it)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4 * ncol, 3 * nrow), squeeze=False, layout="constrained")
     for ax, m in zip(axes.flat, metrics):
         vals = [v for v in (_as_float(r.get(m, "")) for r in rows.values()) if v is not None and math.isfinite(v)]
         ax.hist(vals, bins=min(30, max(5, len(vals) // 4)), color="tab:blue", alpha=0.8)
@@ -1156,7 +1173,6 @@ def plot_campaign(out_dir) -> list[Path]:
     for ax in list(axes.flat)[len(metrics):]:
         ax.axis("off")
     fig.suptitle("metric distributions")
-    fig.tight_layout()
     save(fig, "metrics.png")
 
     # worst runs

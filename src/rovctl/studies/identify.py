@@ -44,9 +44,11 @@ of τ (or thruster rpm) and states, :func:`identify` estimates θ as follows.
    σ̂² (A_fᵀA_f + λ n I)⁻¹ scaled back by s_j, where σ̂² is the residual variance times the
    residuals' integrated autocorrelation time (the smoothing window correlates neighbouring
    rows, so the white-noise formula alone would understate the errors several-fold). The same
-   σ̂² enters the Cramér–Rao errors of step 4. These are the statistical errors only: the bias
-   of the smoothed derivatives and of a noisy regressor (errors in variables) is not in them, and
-   on the test logs the actual errors are a median ≈ 3 standard errors.
+   σ̂² enters the Cramér–Rao errors of step 4. These are the statistical errors only, and so
+   LOWER BOUNDS (identification.json says so, ``std_error_is_lower_bound``): the bias of the
+   smoothed derivatives and of a noisy regressor (errors in variables) is not in them; on 30
+   seeded noisy logs only ~65 % of the errors lie within two of them
+   (scripts/identification_coverage.py). :mod:`rovctl.studies.output_error` has error bars that cover.
 6. Hold-out: the last ``holdout`` fraction of the log is not used in the fit. The identified model
    (``dynamics_theta`` at θ̂) is simulated freely over it with RK4 (``rk4_step_variable``,
    substeps ≤ ``max_step``) from the smoothed state at its first sample, and compared with the
@@ -74,8 +76,10 @@ __all__ = [
     "identified_vessel_document",
     "vessel_document",
     "write_identification",
+    "identification_header",
     "local_polynomial",
     "parameter_scales",
+    "holdout_validation",
 ]
 
 _ANGLES = ("phi", "theta", "psi")
@@ -400,7 +404,7 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
         Naming the log and the row or column: a missing column, a NaN, a non-increasing t, too few
         rows for the window; or a bad setting.
     """
-    from .replay import read_log, simulate_zoh
+    from .replay import read_log
 
     src = source if source is not None else "<log>"
     if not (0 < float(holdout) <= 0.5):
@@ -573,26 +577,8 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
     x0 = np.concatenate([eta0, nu0])
     if level:
         x0[[3, 4]] = 0.0
-    t_h = t[ks:]
-    step = rk4_step_variable(model.dynamics_theta)
-    # bounded memory whatever the gaps; a gap needing too many substeps is an error naming its row
-    X_h, _ = simulate_zoh(step, x0, t_h, tau_rows[ks:], max_step, held=(theta,), source=src, row_offset=ks + 2)
-    L_h = log.logged_matrix()[ks:]
-    nrmse = {}
-    # a free simulation of an open-loop unstable model may diverge over a long hold-out: its NRMSE
-    # is then NaN (null in the JSON) and the time it left the finite numbers is reported
-    diverged = ~np.all(np.isfinite(X_h) & (np.abs(X_h) < 1e150), axis=1)
-    t_diverged = float(t_h[np.argmax(diverged)]) if diverged.any() else None
-    for j, s in enumerate(STATE_NAMES):
-        if s not in log.logged:
-            continue
-        with np.errstate(over="ignore", invalid="ignore"):
-            e = X_h[:, j] - L_h[:, j]
-            if s in _ANGLES:
-                e = wrap_angle(e)
-            span = float(np.nanmax(L_h[:, j]) - np.nanmin(L_h[:, j]))
-            rms = float(np.sqrt(np.mean(e**2))) if t_diverged is None else math.nan
-        nrmse[s] = rms / span if span > 0 else math.nan
+    hold = holdout_validation(model, log, theta, ks, x0, src, max_step)
+    t_h, X_h, L_h, nrmse, t_diverged = t[ks:], hold["X"], hold["logged"], hold["nrmse"], hold["diverged_at"]
 
     settings = {
         "log": str(src),
@@ -614,8 +600,14 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
         "weights": "1/sigma per DOF equation (residual standard deviation after a first pass)",
         "residual_std": {TAU_NAMES[d]: float(v) for d, v in zip(dofs, resid_std)},
         "residual_correlation_time_samples": float(tau_int),
+        "method": "equation-error",
         "standard_errors": "sigma^2 (A^T A + lambda n I)^-1 with sigma^2 the residual variance times the "
                            "residuals' integrated autocorrelation time",
+        "std_error_is_lower_bound": True,
+        "std_error_note": "statistical errors only, LOWER BOUNDS: the bias of the smoothed derivatives and of the "
+                          "noisy regressor (errors in variables) is not in them; on 30 seeded noisy logs only ~65 % "
+                          "of the errors are within 2 std_error (scripts/identification_coverage.py; "
+                          "docs/identification.md). Use --method output-error for error bars that cover.",
         "parameter_scale": "theta_j / s_j, s_j = |nominal| or the mean |nominal| of its group",
         "regularisation": float(regularisation),
         "regularisation_form": "lambda * n_rows * ||(theta - theta_nominal) / s||^2",
@@ -648,6 +640,44 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
     )
 
 
+
+def holdout_validation(model, log, theta, k_split: int, x0, source, max_step: float = 0.02) -> dict:
+    """Free simulation of ``dynamics_theta`` at ``theta`` over the log from row ``k_split`` (module
+    docstring, step 6), from ``x0`` (12,).
+
+    Returns
+    -------
+    dict
+        ``X`` (n_h, 12) simulated, ``logged`` (n_h, 12) (NaN where not logged), ``nrmse`` per logged
+        state, ``diverged_at`` (s, or None).
+    """
+    from .replay import simulate_zoh
+
+    ks = int(k_split)
+    t_h = log.t[ks:]
+    step = rk4_step_variable(model.dynamics_theta)
+    # bounded memory whatever the gaps; a gap needing too many substeps is an error naming its row
+    X_h, _ = simulate_zoh(step, np.asarray(x0, float), t_h, log.tau[ks:], max_step, held=(np.asarray(theta, float),),
+                          source=source, row_offset=ks + 2)
+    L_h = log.logged_matrix()[ks:]
+    nrmse = {}
+    # a free simulation of an open-loop unstable model may diverge over a long hold-out: its NRMSE
+    # is then NaN (null in the JSON) and the time it left the finite numbers is reported
+    diverged = ~np.all(np.isfinite(X_h) & (np.abs(X_h) < 1e150), axis=1)
+    t_diverged = float(t_h[np.argmax(diverged)]) if diverged.any() else None
+    for j, s in enumerate(STATE_NAMES):
+        if s not in log.logged:
+            continue
+        with np.errstate(over="ignore", invalid="ignore"):
+            e = X_h[:, j] - L_h[:, j]
+            if s in _ANGLES:
+                e = wrap_angle(e)
+            span = float(np.nanmax(L_h[:, j]) - np.nanmin(L_h[:, j]))
+            rms = float(np.sqrt(np.mean(e**2))) if t_diverged is None else math.nan
+        nrmse[s] = rms / span if span > 0 else math.nan
+    return {"X": X_h, "logged": L_h, "nrmse": nrmse, "diverged_at": t_diverged}
+
+
 # --------------------------------------------------------------------------------------------
 # writing the results
 
@@ -661,8 +691,30 @@ def vessel_document(path) -> dict:
     return read_vessel_document(path)
 
 
-def identified_vessel_document(document: Mapping, model, theta, source="<identified>") -> tuple[dict, list[str]]:
+#: how many standard errors below zero an identified damping coefficient may be and still be read as zero
+DAMPING_SIGMAS = 3.0
+
+
+def _damping_at_zero(theta, names, std_error, notes) -> np.ndarray:
+    """θ with each negative damping estimate that is zero within :data:`DAMPING_SIGMAS` standard errors set
+    to 0, named in ``notes`` (a vessel's damping is dissipative, D ≥ 0: Fossen 2011 §6.4). A damping
+    estimate further below zero is left as it is, and the vessel check rejects it with its name."""
+    th = np.array(theta, float)
+    sig = np.full(th.size, np.nan) if std_error is None else np.asarray(std_error, float)
+    for i, n in enumerate(names):
+        if n.startswith(("D_l_", "D_q_")) and th[i] < 0 and np.isfinite(sig[i]) and th[i] >= -DAMPING_SIGMAS * sig[i]:
+            notes.append(f"{n}: estimate {th[i]:.4g} is zero within {DAMPING_SIGMAS:g} standard errors "
+                         f"(σ = {sig[i]:.3g}); written as 0 (damping is dissipative, D ≥ 0)")
+            th[i] = 0.0
+    return th
+
+
+def identified_vessel_document(document: Mapping, model, theta, source="<identified>",
+                               std_error=None) -> tuple[dict, list[str]]:
     """The vessel file (parsed TOML) with the identified values written back.
+
+    A negative damping estimate that is zero within :data:`DAMPING_SIGMAS` of its ``std_error`` is written
+    as 0 (and named in the notes); the file then reproduces θ with those entries at 0.
 
     M (all 21 distinct entries, symmetric), D_l, D_q, K_cd and w are replaced. The four restoring
     parameters (W − B and r_g W − r_b B) are written back by keeping B and r_b and setting
@@ -682,7 +734,9 @@ def identified_vessel_document(document: Mapping, model, theta, source="<identif
     """
     import copy
 
-    th = dict(zip(model.theta_names, np.asarray(theta, float)))
+    notes = []
+    theta = _damping_at_zero(theta, model.theta_names, std_error, notes)
+    th = dict(zip(model.theta_names, theta))
     doc = copy.deepcopy(dict(document))
     M = [[0.0] * 6 for _ in range(6)]
     for i in range(6):
@@ -693,7 +747,6 @@ def identified_vessel_document(document: Mapping, model, theta, source="<identif
                           D_q=[th[f"D_q_{i}"] for i in range(1, 7)])
     doc["cable"] = dict(doc.get("cable", {}), K_cd=[th[f"K_cd_{i}"] for i in range(1, 7)])
     doc["disturbance"] = dict(doc.get("disturbance", {}), w=[th[f"w_{i}"] for i in range(1, 7)])
-    notes = []
     p = model.params
     W = p.B + th["W_minus_B"]
     if W > 0:
@@ -718,6 +771,26 @@ def identified_vessel_document(document: Mapping, model, theta, source="<identif
     return doc, notes
 
 
+def identification_header(result: IdentificationResult, log, model_path) -> str:
+    """The comment block at the top of an identified model.toml: how it was made and what was fixed.
+
+    Parameters
+    ----------
+    result : IdentificationResult
+    log : path-like
+        The log identified from (its file name is quoted).
+    model_path : path-like
+        The vessel file of the nominal θ.
+    """
+    fixed = [n for n, e in zip(result.names, result.excited) if not e]
+    return (
+        f"Identified by `rovctl identify {Path(log).name}` from the vessel file {model_path}.\n"
+        f"{len(result.names) - len(fixed)} of {len(result.names)} parameters estimated; "
+        f"not excited by the log (kept from the vessel file): {', '.join(fixed) or 'none'}.\n"
+        "Details in identification.json beside this file."
+    )
+
+
 def write_identification(result: IdentificationResult, out_dir, model, document: Mapping, header: str = "") -> dict:
     """Write DIR/model.toml, DIR/identification.json and DIR/identification.png.
 
@@ -728,7 +801,8 @@ def write_identification(result: IdentificationResult, out_dir, model, document:
     from ..plotting import dof_panels_figure, figure_png_bytes, literal
 
     out_dir = Path(out_dir)
-    doc, notes = identified_vessel_document(document, model, result.theta, str(out_dir / "model.toml"))
+    doc, notes = identified_vessel_document(document, model, result.theta, str(out_dir / "model.toml"),
+                                            std_error=result.std_error)
     text = "".join(f"# {line}\n" for line in header.splitlines()) + dump_toml(doc)
     data = result.to_dict()
     data["method"]["vessel_file_notes"] = notes

@@ -153,7 +153,17 @@ def _source_digest() -> str:
     return h.hexdigest()
 
 
-def cached_native(name: str, key: dict, build) -> "NativeFunction":
+def load_native(so_path) -> "NativeFunction | None":
+    """A library of :func:`cached_native` from its path (the signature read beside it), or None if it or
+    its signature is not in the cache."""
+    so_path = Path(so_path)
+    meta_path = so_path.with_suffix(".json")
+    if not (so_path.exists() and meta_path.exists()):
+        return None
+    return NativeFunction(so_path, signature=json.loads(meta_path.read_text()))
+
+
+def cached_native(name: str, key: dict, build, exact: bool = False) -> "NativeFunction":
     """A compiled Function keyed by a description of the problem, built only on a cache miss.
 
     Parameters
@@ -167,14 +177,23 @@ def cached_native(name: str, key: dict, build) -> "NativeFunction":
         ``build() -> ca.Function``, called only when the library is not cached. Constructing a large
         CasADi graph (e.g. a ``mapaccum`` of a closed loop) costs more than running it, so a hit
         skips it entirely: the signature is read from a JSON file beside the library.
+    exact : bool
+        ``key`` determines the Function completely (it holds the digest of a serialised Function that
+        ``build`` only wraps): then rovctl's source digest is not added, and an edit elsewhere in the
+        package does not invalidate the library (the CasADi version and this module — how code is generated
+        and compiled — still do).
     """
-    blob = json.dumps({"key": key, "source": _source_digest()}, sort_keys=True, default=str).encode()
+    if exact:
+        source = hashlib.sha256(ca.__version__.encode() + Path(__file__).read_bytes()).hexdigest()
+    else:
+        source = _source_digest()
+    blob = json.dumps({"key": key, "source": source}, sort_keys=True, default=str).encode()
     digest = hashlib.sha256(blob).hexdigest()[:20]
     so_path = cache_dir() / f"{name}_{digest}.so"
     meta_path = so_path.with_suffix(".json")
-    if so_path.exists() and meta_path.exists():
-        meta = json.loads(meta_path.read_text())
-        return NativeFunction(so_path, signature=meta)
+    native = load_native(so_path)
+    if native is not None:
+        return native
     with _one_off_build():
         fn = build()
         so = compile_functions([fn], name)
@@ -207,6 +226,7 @@ class NativeFunction:
 
     def __init__(self, so_path, fn: ca.Function | None = None, signature: dict | None = None):
         self._lib = ctypes.CDLL(str(so_path))
+        self.library = Path(so_path)
         if fn is not None:
             signature = {"name": fn.name(), "in_nnz": [fn.sparsity_in(i).nnz() for i in range(fn.n_in())],
                          "out_shape": [list(fn.size_out(i)) for i in range(fn.n_out())],

@@ -385,14 +385,20 @@ class VesselModel:
         rhs = w if tau_ext is None else w + tau_ext
         return lhs - rhs
 
-    def rhs_expr(self, x, tau, theta, current=None, tau_ext=None):
-        """ẋ = f(x, τ; θ): kinematics (2.1) and kinetics (2.2) solved for ν̇."""
+    def rhs_expr(self, x, tau, theta, current=None, tau_ext=None, mass_inverse=None):
+        """ẋ = f(x, τ; θ): kinematics (2.1) and kinetics (2.2) solved for ν̇.
+
+        ``mass_inverse``, if given, is M(θ)⁻¹ computed by the caller (an integrator factorises it once per
+        step instead of once per stage): ν̇ = M⁻¹ (τ − h).
+        """
         eta, nu = x[0:6], x[6:12]
         zero = ca.DM.zeros(6, 1)
         # the left-hand side without the inertia term, evaluated at ν̇ = 0
         h = self.inverse_dynamics_expr(eta, nu, zero, theta, current, tau_ext)
         M = self.mass_matrix(theta)
-        if isinstance(theta, (ca.DM, np.ndarray)):
+        if mass_inverse is not None:
+            nu_dot = ca.mtimes(mass_inverse, tau - h)
+        elif isinstance(theta, (ca.DM, np.ndarray)):
             nu_dot = ca.mtimes(ca.DM(np.linalg.inv(np.array(ca.DM(M)))), tau - h)
         else:
             nu_dot = ca.solve(M, tau - h)
@@ -481,6 +487,31 @@ class VesselModel:
             [s["x"], s["tau"], s["theta"], s["current"], s["tau_ext"]],
             [xdot],
             ["x", "tau", "theta", "current", "tau_ext"],
+            ["xdot"],
+        )
+
+    @cached_property
+    def mass_inverse(self) -> ca.Function:
+        """``mass_inverse(theta) -> M_inv[6x6]``: M(θ)⁻¹ (a symbolic solve of M X = I)."""
+        th = self._sym["theta"]
+        return ca.Function("mass_inverse", [th], [ca.solve(self.mass_matrix(th), ca.SX.eye(6))], ["theta"],
+                           ["M_inv"])
+
+    @cached_property
+    def dynamics_env_given_mass_inverse(self) -> ca.Function:
+        """:attr:`dynamics_env` with M(θ)⁻¹ an input: ``(x, tau, theta, current, tau_ext, M_inv) -> xdot``.
+
+        For integrators that hold θ over a step: M⁻¹ is then computed once per step (:attr:`mass_inverse`),
+        not in every stage — a third of the operations of an RK4 period of the plant.
+        """
+        s = self._sym
+        m_inv = ca.SX.sym("M_inv", 6, 6)
+        xdot = self.rhs_expr(s["x"], s["tau"], s["theta"], s["current"], s["tau_ext"], mass_inverse=m_inv)
+        return ca.Function(
+            "dynamics_env_given_mass_inverse",
+            [s["x"], s["tau"], s["theta"], s["current"], s["tau_ext"], m_inv],
+            [xdot],
+            ["x", "tau", "theta", "current", "tau_ext", "M_inv"],
             ["xdot"],
         )
 

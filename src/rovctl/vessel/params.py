@@ -14,12 +14,14 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..config import REQUIRED, Field, Schema, list_of, matrix, number, string, table, vector
+from ..config import REQUIRED, Field, Schema, choice, list_of, matrix, number, string, table, vector
 from ..errors import InputError
 from ..io import read_toml
 
 __all__ = [
     "Thruster",
+    "ThrustChart",
+    "THRUST_MAPS",
     "Sonar",
     "Camera",
     "VesselParameters",
@@ -47,9 +49,16 @@ def _readonly(a) -> np.ndarray:
     return a
 
 
+#: the command ↔ force maps a vessel's thrusters can have (``[propulsion] thrust_map``):
+#: ``sqrt`` — shaft speed n = h·sign(u)·√|u| (Minerva, thesis §5.1.3 as read in minerva-notes.md);
+#: ``chart`` — a measured command ↔ thrust table (PWM µs, [[thrust_charts]]), piecewise linear;
+#: ``linear`` — a normalised command V ∈ [−1, 1] with u = force_max·V (symmetric bounds).
+THRUST_MAPS = ("sqrt", "chart", "linear")
+
+
 @dataclass(frozen=True)
 class Thruster:
-    """One thruster: geometry and force↔speed mapping.
+    """One thruster: geometry and command↔force mapping.
 
     Attributes
     ----------
@@ -58,8 +67,9 @@ class Thruster:
         Position in the body frame, m.
     direction : ndarray, shape (3,)
         Unit vector of positive thrust in the body frame.
-    h_forward, h_reverse : float
-        Mapping coefficients, rpm/√N, for u ≥ 0 and u < 0: n = h·sign(u)·√|u| (notes on §5.1.3).
+    h_forward, h_reverse : float or None
+        ``sqrt`` map only: coefficients, rpm/√N, for u ≥ 0 and u < 0: n = h·sign(u)·√|u| (notes on
+        §5.1.3); None for the other maps.
     time_constant : float
         First-order thruster lag, s (0: none).
     rate_limit : float
@@ -69,10 +79,42 @@ class Thruster:
     name: str
     position: np.ndarray
     direction: np.ndarray
-    h_forward: float
-    h_reverse: float
+    h_forward: float | None
+    h_reverse: float | None
     time_constant: float = 0.0
     rate_limit: float = float("inf")
+
+
+@dataclass(frozen=True)
+class ThrustChart:
+    """A measured thrust chart at one supply voltage: command (PWM µs) → thrust (N), piecewise linear.
+
+    Attributes
+    ----------
+    voltage : float
+        Supply voltage the chart was measured at, V.
+    command : ndarray, shape (k,)
+        Strictly increasing commands, µs (PWM pulse width).
+    thrust : ndarray, shape (k,)
+        Thrust at each command, N; non-decreasing, ≤ 0 below ``neutral`` and ≥ 0 above it, zero
+        over the dead band.
+    neutral : float
+        The command of zero thrust (the centre of the dead band), µs.
+    source : str
+        Where the numbers come from.
+    """
+
+    voltage: float
+    command: np.ndarray
+    thrust: np.ndarray
+    neutral: float = 1500.0
+    source: str = ""
+
+    @property
+    def dead_band(self) -> tuple[float, float]:
+        """(lowest, highest) command of zero thrust around ``neutral``, µs."""
+        zero = np.flatnonzero(self.thrust == 0.0)
+        return float(self.command[zero.min()]), float(self.command[zero.max()])
 
 
 @dataclass(frozen=True)
@@ -118,9 +160,17 @@ class VesselParameters:
         Weight and buoyancy, N.
     r_g, r_b : ndarray, shape (3,)
         Centres of gravity and buoyancy in the body frame, m.
-    rpm_max : float
-        Thruster speed limit, rpm.
+    rpm_max : float or None
+        Thruster speed limit, rpm (``sqrt`` map only).
     thrusters : tuple of Thruster
+    thrust_map : str
+        One of :data:`THRUST_MAPS`: how every thruster's command maps to its force.
+    thrust_chart : ThrustChart or None
+        The chart at ``[propulsion] voltage`` (``chart`` map only).
+    thrust_charts : tuple of ThrustChart
+        Every chart of the file (all voltages).
+    force_max : float or None
+        ``linear`` map: |u| ≤ force_max, N.
     sonars : tuple of Sonar
     camera : Camera or None
     source : str
@@ -143,8 +193,12 @@ class VesselParameters:
     B: float
     r_g: np.ndarray
     r_b: np.ndarray
-    rpm_max: float
+    rpm_max: float | None
     thrusters: tuple
+    thrust_map: str = "sqrt"
+    thrust_chart: ThrustChart | None = None
+    thrust_charts: tuple = ()
+    force_max: float | None = None
     sonars: tuple = ()
     camera: Camera | None = None
     description: str = ""
@@ -201,8 +255,9 @@ THRUSTER = Schema("thrusters", {
     "position": vector(3, REQUIRED, "position in the body frame", unit="m", ge=-MAX_ARM, le=MAX_ARM),
     "direction": vector(3, None, "unit vector of positive thrust, body frame (or direction_deg)"),
     "direction_deg": vector(2, None, "[azimuth, elevation] of positive thrust (or direction)", unit="deg"),
-    "h_forward": number(REQUIRED, "force→speed map n = h·√u for u ≥ 0", unit="rpm/√N", ge=1e-3, le=1e5),
-    "h_reverse": number(REQUIRED, "the same for u < 0", unit="rpm/√N", ge=1e-3, le=1e5),
+    "h_forward": number(None, "force→speed map n = h·√u for u ≥ 0 (thrust_map sqrt: required)", unit="rpm/√N",
+                        ge=1e-3, le=1e5),
+    "h_reverse": number(None, "the same for u < 0 (thrust_map sqrt: required)", unit="rpm/√N", ge=1e-3, le=1e5),
     "time_constant": number(0.0, "first-order thruster lag (0: none)", unit="s", ge=0.0),
     "rate_limit": number(np.inf, "largest |du/dt| (inf: none)", unit="N/s", ge=0.0, allow_inf=True),
 }, doc="one thruster ([[thrusters]])")
@@ -213,6 +268,15 @@ SONAR = Schema("sonars", {
     "direction": vector(3, REQUIRED, "unit vector of the beam, body frame"),
     "max_range": number(REQUIRED, "maximum range", unit="m", gt=0.0),
 }, doc="one downward sonar beam ([[sonars]])")
+
+THRUST_CHART = Schema("thrust_charts", {
+    "voltage": number(REQUIRED, "supply voltage of this chart", unit="V", gt=0.0, le=1e3),
+    "pwm_us": vector(None, REQUIRED, "commands, strictly increasing", unit="µs", gt=0.0, le=1e5),
+    "thrust": vector(None, REQUIRED, "thrust at each command: non-decreasing, ≤ 0 below neutral_us, ≥ 0 above",
+                     unit="N", ge=-MAX_FORCE, le=MAX_FORCE),
+    "neutral_us": number(1500.0, "the command of zero thrust (inside the dead band)", unit="µs", gt=0.0),
+    "source": string("", "where the numbers come from"),
+}, doc="a measured thrust chart at one voltage ([[thrust_charts]], thrust_map chart)")
 
 CAMERA = Schema("camera", {
     "position": vector(3, REQUIRED, "position in the body frame", unit="m", ge=-MAX_ARM, le=MAX_ARM),
@@ -243,16 +307,22 @@ VESSEL = Schema("", {
         "r_b": vector(3, REQUIRED, "centre of buoyancy, body frame", unit="m"),
     }, doc="restoring forces"), default=REQUIRED),
     "cable": table(Schema("cable", {
-        "K_cd": vector(6, REQUIRED, "cable spring diagonal (thesis sign convention)", unit="N/m, N·m/rad"),
+        "K_cd": vector(6, [0.0] * 6, "cable spring diagonal (thesis sign convention)", unit="N/m, N·m/rad"),
         "eta_cd": vector(6, [0.0] * 6, "umbilical end point η_cd", unit="m, rad"),
-    }, doc="umbilical spring"), default=REQUIRED),
+    }, doc="umbilical spring (thesis (2.2); a vessel without one leaves the table out: K_cd = 0)")),
     "disturbance": table(Schema("disturbance", {
-        "w": vector(6, REQUIRED, "constant environmental disturbance", unit="N, N·m"),
-    }, doc="disturbance"), default=REQUIRED),
+        "w": vector(6, [0.0] * 6, "constant environmental disturbance", unit="N, N·m"),
+    }, doc="disturbance (thesis (2.2); left out: w = 0)")),
     "propulsion": table(Schema("propulsion", {
-        "rpm_max": number(REQUIRED, "thruster speed limit", unit="rpm", gt=0.0, le=1e5),
+        "thrust_map": choice(THRUST_MAPS, "sqrt", "command↔force map of every thruster: sqrt (n = h·sign(u)√|u|), "
+                             "chart (measured PWM↔thrust, [[thrust_charts]]), linear (u = force_max·V, |V| ≤ 1)"),
+        "rpm_max": number(None, "thruster speed limit (thrust_map sqrt: required)", unit="rpm", gt=0.0, le=1e5),
+        "voltage": number(None, "supply voltage: picks the [[thrust_charts]] entry (thrust_map chart: required)",
+                          unit="V", gt=0.0, le=1e3),
+        "force_max": number(None, "|u| ≤ force_max (thrust_map linear: required)", unit="N", gt=0.0, le=MAX_FORCE),
     }, doc="propulsion"), default=REQUIRED),
     "thrusters": list_of(THRUSTER, REQUIRED, "the thrusters ([[thrusters]], at least one)"),
+    "thrust_charts": list_of(THRUST_CHART, [], "measured thrust charts, one per voltage ([[thrust_charts]])"),
     "sonars": list_of(SONAR, [], "the sonar beams ([[sonars]])"),
     "camera": table(CAMERA, default=None),
     "umbilical": Field("any", None, "the MoorDyn tether (rovctl.world.umbilical)"),
@@ -285,6 +355,27 @@ def parse_vessel(data: Mapping, source="<dict>") -> VesselParameters:
 
     if not v["thrusters"]:
         raise InputError("missing or empty array of tables [[thrusters]]", src, "thrusters")
+    prop = v["propulsion"]
+    thrust_map = prop["thrust_map"]
+    charts = tuple(_thrust_chart(c, src, i) for i, c in enumerate(v["thrust_charts"]))
+    chart = None
+    if thrust_map == "sqrt" and prop["rpm_max"] is None:
+        raise InputError("missing key (thrust_map sqrt needs the rpm limit)", src, "propulsion.rpm_max")
+    if thrust_map == "linear" and prop["force_max"] is None:
+        raise InputError("missing key (thrust_map linear needs the force limit)", src, "propulsion.force_max")
+    if thrust_map == "chart":
+        if prop["voltage"] is None:
+            raise InputError("missing key (thrust_map chart picks the chart of this voltage)", src,
+                             "propulsion.voltage")
+        at = [c for c in charts if abs(c.voltage - prop["voltage"]) < 1e-9]
+        if not at:
+            have = ", ".join(f"{c.voltage:g} V" for c in charts) or "none"
+            raise InputError(f"no [[thrust_charts]] entry at {prop['voltage']:g} V (the file has {have})", src,
+                             "propulsion.voltage")
+        chart = at[0]
+    volts = [c.voltage for c in charts]
+    if len(set(volts)) != len(volts):
+        raise InputError("two charts at the same voltage", src, "thrust_charts")
     thrusters = []
     for i, t in enumerate(v["thrusters"]):
         name = t["name"]
@@ -295,6 +386,12 @@ def parse_vessel(data: Mapping, source="<dict>") -> VesselParameters:
             raise InputError("give exactly one of direction, direction_deg", src, where)
         d = (_unit(t["direction"], src, f"{where}.direction") if t["direction"] is not None
              else _direction_from_deg(t["direction_deg"]))
+        for h in ("h_forward", "h_reverse"):
+            if thrust_map == "sqrt" and t[h] is None:
+                raise InputError("missing key (thrust_map sqrt)", src, f"{where}.{h}")
+            if thrust_map != "sqrt" and t[h] is not None:
+                raise InputError(f"applies to thrust_map sqrt only (this vessel's is {thrust_map})", src,
+                                 f"{where}.{h}")
         thrusters.append(Thruster(name=name, position=_readonly(t["position"]), direction=_readonly(d),
                                   h_forward=t["h_forward"], h_reverse=t["h_reverse"],
                                   time_constant=t["time_constant"], rate_limit=t["rate_limit"]))
@@ -326,8 +423,12 @@ def parse_vessel(data: Mapping, source="<dict>") -> VesselParameters:
         B=rest["B"],
         r_g=_readonly(rest["r_g"]),
         r_b=_readonly(rest["r_b"]),
-        rpm_max=v["propulsion"]["rpm_max"],
+        rpm_max=prop["rpm_max"],
         thrusters=tuple(thrusters),
+        thrust_map=thrust_map,
+        thrust_chart=chart,
+        thrust_charts=charts,
+        force_max=prop["force_max"],
         sonars=sonars,
         camera=camera,
         source=str(source),
@@ -335,6 +436,38 @@ def parse_vessel(data: Mapping, source="<dict>") -> VesselParameters:
     )
     _validate_physics(params, src)
     return params
+
+
+def _thrust_chart(c: Mapping, src, i: int) -> ThrustChart:
+    """One [[thrust_charts]] entry, checked: a monotone map through zero at the neutral command."""
+    key = f"thrust_charts[{i}]"
+    cmd, f, neutral = c["pwm_us"], c["thrust"], c["neutral_us"]
+    if cmd.shape != f.shape:
+        raise InputError(f"pwm_us has {cmd.size} entries but thrust has {f.size}", src, f"{key}.thrust")
+    if cmd.size < 3:
+        raise InputError("needs at least 3 points (reverse, neutral, forward)", src, f"{key}.pwm_us")
+    if np.any(np.diff(cmd) <= 0):
+        j = int(np.flatnonzero(np.diff(cmd) <= 0)[0])
+        raise InputError(f"must increase strictly (entry {j + 2} is {cmd[j + 1]:g} after {cmd[j]:g})", src,
+                         f"{key}.pwm_us")
+    if np.any(np.diff(f) < 0):
+        j = int(np.flatnonzero(np.diff(f) < 0)[0])
+        raise InputError(f"must not decrease (entry {j + 2} is {f[j + 1]:g} after {f[j]:g}): the map must be "
+                         "invertible", src, f"{key}.thrust")
+    if not (cmd[0] < neutral < cmd[-1]):
+        raise InputError(f"must lie inside the chart ({cmd[0]:g} … {cmd[-1]:g} µs)", src, f"{key}.neutral_us")
+    if np.interp(neutral, cmd, f) != 0.0 or np.any(f[cmd < neutral] > 0) or np.any(f[cmd > neutral] < 0):
+        raise InputError("must be ≤ 0 below neutral_us, ≥ 0 above and 0 at it", src, f"{key}.thrust")
+    if not (f[0] < 0 < f[-1]):
+        raise InputError("must reach both a reverse (< 0) and a forward (> 0) thrust", src, f"{key}.thrust")
+    nonzero = f != 0.0
+    flat = (np.diff(f) <= 0) & (nonzero[:-1] | nonzero[1:])
+    if np.any(flat):  # the inverse map (force → command) must be a function on each side of zero
+        j = int(np.flatnonzero(flat)[0])
+        raise InputError(f"must increase strictly outside the dead band (entries {j + 1} and {j + 2} are "
+                         f"{f[j]:g}, {f[j + 1]:g})", src, f"{key}.thrust")
+    return ThrustChart(voltage=c["voltage"], command=_readonly(cmd), thrust=_readonly(f), neutral=neutral,
+                       source=c["source"])
 
 
 def _validate_physics(p: VesselParameters, src) -> None:

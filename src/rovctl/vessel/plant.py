@@ -4,6 +4,9 @@ commands into the forces it feels (failures, lags, the rpm map)."""
 from __future__ import annotations
 
 
+from functools import cached_property
+
+import casadi as ca
 import numpy as np
 
 from .codegen import NativeFunction, compile_functions
@@ -12,7 +15,22 @@ from .model import VesselModel
 from .thrusters import THRUSTER_STATE, thrust_configuration, thruster_step_function
 
 
-__all__ = ["Plant", "ThrusterChain"]
+__all__ = ["Plant", "ThrusterChain", "plant_step_function"]
+
+
+def plant_step_function(model: VesselModel, dt: float, n_substeps: int, name: str) -> ca.Function:
+    """The plant's step: the model's RK4 (:func:`~rovctl.vessel.integrators.rk4_step` of
+    ``dynamics_env``) over ``dt`` in ``n_substeps``, with M(θ)⁻¹ factorised once per call.
+
+    ``name(x[12], tau[6], theta[nθ], current[3] NED m/s, tau_ext[6] body) -> x_next[12]``, τ, θ, the
+    current and τ_ext held over the step. The same RK4 stages as ``rk4_step(model.dynamics_env, …)``
+    (the inertia solve ν̇ = M⁻¹(τ − h) as a product with the inverse computed once: agreement to rounding).
+    """
+    rk4 = rk4_step(model.dynamics_env_given_mass_inverse, dt, n_substeps)
+    env = model.dynamics_env
+    syms = [ca.SX.sym(env.name_in(i), env.sparsity_in(i)) for i in range(env.n_in())]
+    x_next = rk4(*syms, model.mass_inverse(syms[2]))
+    return ca.Function(name, syms, [x_next], [env.name_in(i) for i in range(env.n_in())], ["x_next"])
 
 
 class Plant:
@@ -37,8 +55,6 @@ class Plant:
         self.plant_dt = plant_dt
         self.period = period
         self.n_sub = int(round(period / plant_dt))
-        self._fn = rk4_step(model.dynamics_env, period, n_substeps=self.n_sub, name="plant_period")
-        self._fn1 = rk4_step(model.dynamics_env, plant_dt, n_substeps=1, name="plant_substep")
         if native:
             so = compile_functions([self._fn, self._fn1], "rovctl_plant")
             self._call = NativeFunction(so, self._fn)
@@ -48,7 +64,19 @@ class Plant:
         else:
             self._call = self._call1 = None
         self._zero6 = np.zeros(6)
-        self.function = self._fn
+
+    @cached_property
+    def _fn(self) -> ca.Function:  # built on first use: a cached compiled loop never needs the graph
+        return plant_step_function(self.model, self.period, self.n_sub, "plant_period")
+
+    @cached_property
+    def _fn1(self) -> ca.Function:
+        return plant_step_function(self.model, self.plant_dt, 1, "plant_substep")
+
+    @property
+    def function(self) -> ca.Function:
+        """The period step (see the class docstring)."""
+        return self._fn
 
     @property
     def state(self) -> np.ndarray:

@@ -303,18 +303,32 @@ class Current:
         one ``mapaccum`` call of :attr:`function` (the same operations as one call per step, so the
         same numbers) and each step reads its row; a change of ``dt`` restarts it from the present.
         """
+        return self.steps(dt, 1)[:, 0]
+
+    def steps(self, dt: float, n: int) -> np.ndarray:
+        """Advance ``n`` steps of ``dt`` s at once: v_c after each step, shape (3, n), NED, m/s.
+
+        The same numbers as ``n`` calls of :meth:`step` (the same stepped-ahead chunk, read a block
+        at a time instead of a column at a time).
+        """
         if dt < 0:
             raise ValueError("dt must not be negative")
-        self._ensure_noise()
-        self.function = self.step_function(dt)
-        if self._ahead is None or self._ahead[0] != dt:
-            m = self._noise.shape[0] - self._k
-            states, v_c = self.function.mapaccum(m)(self.state, self._noise[self._k:].T)
-            self._ahead = (dt, self._k, np.array(states, dtype=float), np.array(v_c, dtype=float))
-        _, k0, states, v_c = self._ahead
-        j = self._k - k0
-        self._k += 1
-        self.state = states[:, j].copy()
-        self._v = v_c[:, j].copy()
-        self.t += dt
-        return self._v.copy()
+        out = np.empty((3, int(n)))
+        i = 0
+        while i < n:
+            self._ensure_noise()
+            self.function = self.step_function(dt)
+            if self._ahead is None or self._ahead[0] != dt:
+                m = self._noise.shape[0] - self._k
+                states, v_c = self.function.mapaccum(m)(self.state, self._noise[self._k:].T)
+                self._ahead = (dt, self._k, np.array(states, dtype=float), np.array(v_c, dtype=float))
+            _, k0, states, v_c = self._ahead
+            j = self._k - k0
+            take = min(int(n) - i, states.shape[1] - j)
+            out[:, i:i + take] = v_c[:, j:j + take]
+            self._k += take
+            self.state = states[:, j + take - 1].copy()
+            self._v = v_c[:, j + take - 1].copy()
+            self.t += take * dt
+            i += take
+        return out
