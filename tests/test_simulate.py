@@ -179,3 +179,19 @@ def test_nmpc_on_observer_estimate_runs():
     assert "x_hat" in r.columns and not r.metrics["diverged"]
     err = np.abs(r.column("x_hat") - r.column("x"))
     assert np.nanmax(err) < 2.0  # the estimate follows the true position (0.2 m noise, 2 Hz)
+
+
+def test_the_observer_predicts_with_the_controllers_theta():
+    """A survey flown on the EKF: the filter's model is the controller's — the vessel file with the
+    scenario's [controller.theta] applied (the survey zeroes the thesis's K_cd cable spring) — not the file's
+    nominal θ, whose spring the bias states would otherwise have to carry. Exact: the same numbers."""
+    from rovctl.mission import simulate
+    from rovctl.mission.scenario import load_scenario
+
+    s = load_scenario(ROOT / "scenarios" / "survey.toml", overrides={"controller": {"state": "observer"}})
+    assert s.controller_theta, "the survey sets [controller.theta]"
+    L = simulate._assemble(s, native=False)
+    th = L.nav.observer.theta
+    for name, value in s.controller_theta.items():
+        assert th[L.ctrl_model.theta_index(name)] == value
+    assert not np.array_equal(th, np.asarray(L.ctrl_model.theta_nominal, float))

@@ -15,7 +15,7 @@ from ..vessel.plant import ThrusterChain
 from ..vessel.model import wrap_angle
 
 
-__all__ = ["Actuation", "BottomFollowing", "Navigation", "Recorder", "Sensors"]
+__all__ = ["Actuation", "BottomFollowing", "Navigation", "Recorder", "Sensors", "controller_theta"]
 
 
 class Sensors:
@@ -62,6 +62,11 @@ class Sensors:
         return self.y, fresh
 
 
+def controller_theta(s: Scenario, ctrl_model: VesselModel):
+    """The controller's nominal θ: the vessel file's with ``[controller.theta]`` applied (None: the file's)."""
+    return ctrl_model.theta_from_dict(s.controller_theta) if s.controller_theta else None
+
+
 class Navigation:
     """What the controller sees: the true state, the held measurements, or the EKF's estimate.
 
@@ -75,8 +80,11 @@ class Navigation:
         if s.state_source == "observer":
             from ..control.observer import ExtendedKalmanFilter
 
+            # the controller's θ (the vessel file's with [controller.theta] applied), the model the controller
+            # flies: with the nominal θ a survey's EKF would predict the thesis's K_cd spring that its controller
+            # has set to zero, and its bias states would carry the difference
             self.observer = ExtendedKalmanFilter(ctrl_model, s.observer, s.controller_dt, x0,
-                                                 measured=s.sensors.measured)
+                                                 measured=s.sensors.measured, theta=controller_theta(s, ctrl_model))
 
     def step(self, t: float, dt: float, x_true, tau_applied) -> np.ndarray:
         """The state the controller sees at ``t``: the truth, held noisy measurements or the EKF estimate, (12,)."""

@@ -31,7 +31,7 @@ from ..vessel.plant import Plant, ThrusterChain
 from ..vessel.thrusters import first_sway_loss, force_bounds, sway_lost
 from .results import RunResult, write_run
 from .metrics import _supervision_metrics, _waypoint_counts, compute_metrics, sonar_metrics
-from .loop import Actuation, BottomFollowing, Navigation, Recorder, Sensors
+from .loop import Actuation, BottomFollowing, Navigation, Recorder, Sensors, controller_theta
 from ..vessel.model import wrap_angle
 
 __all__ = ["Plant", "Sensors", "ThrusterChain", "RunResult", "run", "write_run", "run_file", "run_sampled",
@@ -80,7 +80,7 @@ def _plant_theta(s: Scenario, plant_model: VesselModel, rng) -> np.ndarray:
 
 def _controller_theta(s: Scenario, ctrl_model: VesselModel):
     """The controller's nominal θ: the vessel file's with ``[controller.theta]`` applied (or None)."""
-    return ctrl_model.theta_from_dict(s.controller_theta) if s.controller_theta else None
+    return controller_theta(s, ctrl_model)
 
 
 def _mrac(s: Scenario, ctrl_model: VesselModel, native: bool):
