@@ -8,7 +8,6 @@ that the CasADi model says what the thesis says.
 
 from __future__ import annotations
 
-import os
 import tomllib
 from pathlib import Path
 
@@ -203,3 +202,20 @@ def excitation_log(tmp_path_factory, thesis_numpy):
     extra = np.column_stack([np.arange(t.size) % 3, np.full(t.size, np.nan)])
     write_log(path, ("t",) + TAUS + STATES + ("mode", "solve_time_s"), np.column_stack([t, tau, X, extra]))
     return path, t, tau, X
+
+
+def identification_truth(nominal: VesselModel) -> VesselModel:
+    """The truth vessel of the identification tests: the model file's parameters 8–30 % off (every
+    diagonal mass, damping, cable spring and disturbance term; W − B = 10 N instead of 5 N), so an
+    identification that returned the file's values would fail every comparison with it."""
+    p = nominal.params
+    M = p.M.copy()
+    M[np.diag_indices(6)] *= [1.1, 0.92, 1.15, 1.08, 0.9, 1.12]
+    return VesselModel(p.replace(
+        M=M,
+        D_l=p.D_l * [1.2, 0.85, 1.1, 0.9, 1.15, 0.8],
+        D_q=p.D_q * [0.8, 1.2, 0.9, 1.1, 1.25, 0.85],
+        K_cd=p.K_cd * [1.2, 0.8, 1.1, 1, 1, 1],
+        w=p.w * [1.3, 0.7, 1, 1, 1, 1],
+        B=395.0,
+    ))

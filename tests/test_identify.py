@@ -17,7 +17,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from rovctl import VesselModel, load_model, load_vessel
+from conftest import identification_truth
+from rovctl import load_model, load_vessel
 from rovctl.cli import main
 from rovctl.errors import InputError
 from rovctl.studies.identify import parameter_scales, identify, local_polynomial
@@ -39,17 +40,7 @@ def nominal():
 
 @pytest.fixture(scope="module")
 def truth(nominal):
-    p = nominal.params
-    M = p.M.copy()
-    M[np.diag_indices(6)] *= [1.1, 0.92, 1.15, 1.08, 0.9, 1.12]
-    return VesselModel(p.replace(
-        M=M,
-        D_l=p.D_l * [1.2, 0.85, 1.1, 0.9, 1.15, 0.8],
-        D_q=p.D_q * [0.8, 1.2, 0.9, 1.1, 1.25, 0.85],
-        K_cd=p.K_cd * [1.2, 0.8, 1.1, 1, 1, 1],
-        w=p.w * [1.3, 0.7, 1, 1, 1, 1],
-        B=395.0,  # W − B = 10 N instead of 5 N
-    ))
+    return identification_truth(nominal)
 
 
 def _multisine(t, dofs, seed):

@@ -151,4 +151,7 @@ def test_plant_step_with_the_mass_inverse_once_equals_rk4_of_dynamics_env(model,
         args = (x, rng.uniform(-200, 200, 6), theta, [0.2, -0.1, 0.0], rng.uniform(-20, 20, 6))
         a, b = np.array(fn(*args)).ravel(), np.array(ref(*args)).ravel()
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.max(np.abs(b)))
+    # the symbolic 6 × 6 solve is most of a stage's operations and there are 4 × 5 stages: once per call leaves
+    # 0.39 of them in the thesis form, 0.50 in the extended one (Coriolis terms per stage); 0.7 fails if the
+    # inverse is computed per stage again
     assert fn.n_instructions() < 0.7 * ref.n_instructions()

@@ -204,7 +204,10 @@ def _mathtext_ok(text: str) -> bool:
 
     if text.count("$") - text.count(r"\$") < 2:
         return True
-    MathTextParser("path").parse(text)  # raises ValueError on bad mathtext
+    try:
+        MathTextParser("path").parse(text)
+    except ValueError:  # bad mathtext: drawing the label would fail
+        return False
     return True
 
 
@@ -221,7 +224,7 @@ def _texts(fig):
 def test_run_plots_labels_and_units(survey_figures):
     figs = survey_figures
     texts = [t for f in figs.values() for t in _texts(f)]
-    assert all(_mathtext_ok(t) for t in texts)
+    assert [t for t in texts if not _mathtext_ok(t)] == []
     # a combining accent after a name draws as "phĩ", "thetã": every accent is mathtext
     assert not [t for t in texts if "\u0303" in t or "\u0302" in t]
     ylabels = [ax.get_ylabel() for ax in figs["eta_error.png"].axes]

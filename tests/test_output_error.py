@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from conftest import STATES, TAUS, ThesisNumpy, write_log
-from rovctl import VesselModel, load_model
+from conftest import STATES, TAUS, ThesisNumpy, identification_truth, write_log
+from rovctl import load_model
 from rovctl.cli import main
 from rovctl.studies.identify import identify, parameter_scales
 from rovctl.studies.output_error import identify_output_error, noise_estimate, stage_function
@@ -40,12 +40,7 @@ def nominal():
 
 @pytest.fixture(scope="module")
 def truth(nominal):
-    p = nominal.params
-    M = p.M.copy()
-    M[np.diag_indices(6)] *= [1.1, 0.92, 1.15, 1.08, 0.9, 1.12]
-    return VesselModel(p.replace(
-        M=M, D_l=p.D_l * [1.2, 0.85, 1.1, 0.9, 1.15, 0.8], D_q=p.D_q * [0.8, 1.2, 0.9, 1.1, 1.25, 0.85],
-        K_cd=p.K_cd * [1.2, 0.8, 1.1, 1, 1, 1], w=p.w * [1.3, 0.7, 1, 1, 1, 1], B=395.0))
+    return identification_truth(nominal)
 
 
 def open_loop_log(truth, duration=40.0, piece=1.0, dt=0.05, seed=1):

@@ -274,8 +274,9 @@ def test_reset_every_against_segments(excitation_log, model):
 def test_reset_and_horizon_need_the_full_state(tmp_path, model):
     path = write_log(tmp_path / "part.csv", ("t",) + TAUS + STATES[:6], _good()[:, :13])
     for kw, key in (({"horizon": 0.2}, "--horizon"), ({"reset_every": 0.2}, "--reset-every")):
-        with pytest.raises(InputError, match=r"column 'u'.*re-initialises from the logged state"):
+        with pytest.raises(InputError, match=r"column 'u'.*re-initialises from the logged state") as err:
             replay_log(path, model, x0=np.zeros(12), **kw)
+        assert key in str(err.value)  # the error names the option that needs the state
     path = write_log(tmp_path / "full.csv", ("t",) + TAUS + STATES, _good())
     with pytest.raises(InputError, match=r"--horizon.*longer than the log"):
         replay_log(path, model, horizon=5.0)

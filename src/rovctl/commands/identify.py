@@ -57,6 +57,8 @@ def run(args) -> int:
 
     check_output_dir(args.out, "--out")  # before any work
     check_input_file(args.log)
+    if args.method == "output-error" and args.segment < 1:
+        raise InputError(f"must be an integer ≥ 1, got {args.segment}", key="--segment")
     model = load_model(args.model, args.form)
     # the vessel file with its `extends` chain resolved: the identified model.toml stands alone
     document = vessel_document(args.model)
@@ -67,8 +69,6 @@ def run(args) -> int:
     if args.method == "output-error":
         from ..studies.output_error import identify_output_error
 
-        if args.segment < 1:
-            raise InputError(f"must be an integer ≥ 1, got {args.segment}", key="--segment")
         result = identify_output_error(columns, data, model, segment=args.segment, max_step=args.max_step, **options)
     else:
         result = identify(columns, data, model, **options)

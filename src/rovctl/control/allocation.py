@@ -535,9 +535,8 @@ def allocation_step_function(T, u_min, u_max, weights, dof_weights, method: str 
     unc = _unconstrained_table(T, w, qd)
     if unc is not None:
         idx_m = sum(ca.if_else(failed_m[i] > 0.5, float(2 ** i), 0.0) for i in range(n))
-        u_unc = ca.MX.zeros(n)
-        for k, Kk in enumerate(unc):
-            u_unc = u_unc + ca.if_else(idx_m == k, ca.mtimes(ca.DM(Kk), tau_s_m), ca.DM.zeros(n))
+        # one short-circuit switch on the failure set: only its own K τ is evaluated (not 2ⁿ of them)
+        u_unc = ca.conditional(idx_m, [ca.mtimes(ca.DM(Kk), tau_s_m) for Kk in unc], ca.DM.zeros(n), True)
         inside = ca.logic_and(ca.mmin(u_unc - lo_m) >= 0, ca.mmin(hi_m - u_unc) >= 0)
         solved = ca.if_else(inside, ca.vertcat(ca.DM.zeros(n + 2)), ca.vertcat(u_m, fb_m, res_m), True)
         u_m = ca.if_else(inside, u_unc, solved[0:n])

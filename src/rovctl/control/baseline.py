@@ -58,7 +58,7 @@ import numpy as np
 
 from ..config import Schema, boolean, choice, list_of, number, vector
 from ..vessel.codegen import NativeFunction, compile_functions
-from ..vessel.model import VesselModel, kinematics_matrix, wrap_angle
+from ..vessel.model import VesselModel, kinematics_matrix, rotation_matrix, wrap_angle
 
 __all__ = ["PID_SCHEMA", "PIDConfig", "PID", "pid_step_function", "PID_STATE", "dof_reach",
            "independently_actuated", "default_bandwidth", "design_gains"]
@@ -319,7 +319,8 @@ def pid_step_function(model: VesselModel, law: str = "computed_torque") -> ca.Fu
     # the underactuated surge loop: PI on the body-frame speed, its integral in z[0]
     u_err = (nu[0] - nu_d[0]) * mask[0]
     psi_d = eta_d[5]
-    udot_d = ca.cos(psi_d) * eta_ddot_d[0] + ca.sin(psi_d) * eta_ddot_d[1]
+    # the reference's horizontal acceleration in the course frame: the first row of R_z(ψ_d)ᵀ a (model.py's R)
+    udot_d = ca.mtimes(rotation_matrix(ca.vertcat(0, 0, psi_d)).T, eta_ddot_d[0:3])[0]
     k_vi = K_d[0] * ca.if_else(K_p[0] > 0, K_i[0] / K_p[0], 0)  # K_d ω_i: the speed loop's integral gain
     pid_n = K_p * e + K_d * e_dot + K_i * zm
     if law == "computed_torque":

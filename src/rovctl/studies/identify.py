@@ -276,6 +276,17 @@ def _correlation_time(res, n_dof, max_lag):
     return float(np.mean(taus))
 
 
+def most_correlated(G, norms, idx, worst):
+    """The free parameter most correlated with ``idx[worst]`` under the information (Gram) matrix ``G``:
+    (its index into θ, the cosine G_jk / (‖j‖ ‖k‖)), ``norms`` = √diag G. Both excitation selections (equation
+    and output error) name it in the reason a parameter is fixed."""
+    j = idx[worst]
+    cos = G[idx, j] / (norms[idx] * norms[j] + 1e-300)
+    cos[worst] = 0.0
+    k = int(np.argmax(np.abs(cos)))
+    return int(idx[k]), float(cos[k])
+
+
 def _fit(R_aug, residuals, n_rows, theta_nom_s, lam, threshold, names, n_dof, max_lag):
     """Greedy excitation selection and ridge estimate in scaled coordinates (module docstring).
 
@@ -310,17 +321,15 @@ def _fit(R_aug, residuals, n_rows, theta_nom_s, lam, threshold, names, n_dof, ma
         if idx.size == 0 or not rel[worst] > threshold:
             break
         j = idx[worst]
-        cos = gram[idx, j] / (col_norm[idx] * col_norm[j] + 1e-300)
-        cos[worst] = 0.0
-        k = int(np.argmax(np.abs(cos)))
+        k, cos = most_correlated(gram, col_norm, idx, worst)
         if col_norm[j] <= zero_tol:
             reasons[j] = "its column of Φ is zero over the log (the log does not move what it multiplies)"
         elif not np.isfinite(rel[worst]):
             reasons[j] = (f"its column of Φ is a combination of the others (most collinear with "
-                          f"{names[idx[k]]}, cosine {cos[k]:+.4f}): not separable in this log")
+                          f"{names[k]}, cosine {cos:+.4f}): not separable in this log")
         else:
             reasons[j] = (f"relative standard error {rel[worst]:.3g} > {threshold:g} from the Fisher "
-                          f"information (most collinear with {names[idx[k]]}, cosine {cos[k]:+.4f})")
+                          f"information (most collinear with {names[k]}, cosine {cos:+.4f})")
         free[j] = False
     cov = sigma2 * np.linalg.inv(G)
     se = np.full(n_par, np.nan)

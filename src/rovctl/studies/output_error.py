@@ -443,6 +443,8 @@ def _select(F, names, threshold):
 
     Returns (free mask, reasons).
     """
+    from .identify import most_correlated
+
     n = F.shape[0]
     free = np.ones(n, dtype=bool)
     reasons = [""] * n
@@ -460,17 +462,15 @@ def _select(F, names, threshold):
         if not rel[worst] > threshold:
             break
         j = idx[worst]
-        cos = F[idx, j] / (d_all[idx] * d_all[j] + 1e-300)
-        cos[worst] = 0.0
-        k = int(np.argmax(np.abs(cos)))
+        k, cos = most_correlated(F, d_all, idx, worst)
         if d_all[j] <= 1e-12 * d_all.max():
             reasons[j] = "the logged states do not depend on it over the log (zero sensitivity)"
         elif not np.isfinite(rel[worst]):
             reasons[j] = (f"its sensitivity is a combination of the others' (most correlated with "
-                          f"{names[idx[k]]}, {cos[k]:+.4f}): not separable in this log")
+                          f"{names[k]}, {cos:+.4f}): not separable in this log")
         else:
             reasons[j] = (f"relative standard error {rel[worst]:.3g} > {threshold:g} from the output-error "
-                          f"Fisher information (most correlated with {names[idx[k]]}, {cos[k]:+.4f})")
+                          f"Fisher information (most correlated with {names[k]}, {cos:+.4f})")
         free[j] = False
     return free, reasons
 
