@@ -21,6 +21,13 @@ closed-loop tracking cost of each variant relative to IPOPT (goal: RTI within 5 
 largest bound violation of any commanded force (must be 0). Goals (issue #6): RTI ≤ 1.5 ms median,
 ≤ 5 ms max, ≥ 25× faster than do-mpc. Nothing is asserted; the machine is shared, so expect
 ±20 % between runs and occasional max-time spikes from other processes.
+
+``under_load`` (issue #11 item 4): the default RTI (N = 20) and the same with N = 15 and N = 10,
+the benchmark pinned to one core and a busy-loop process to the other, with the wall *and* the CPU
+time (``time.thread_time``) of every ``controller.step``: median, p99, max, and the goals p99 ≤ 5 ms,
+median ≤ 1.0 ms on the CPU figures (on a shared machine the wall figures include other jobs'
+preemptions). ``ROVCTL_BENCH_NMPC_ONLY=under_load`` (or a comma-separated list of variant names)
+runs only those; do-mpc then runs only if ``do_mpc_default`` is listed.
 """
 
 from __future__ import annotations
@@ -208,6 +215,73 @@ class DoMPCController:
         return u
 
 
+def _spin() -> None:  # pragma: no cover - runs in the load process
+    while True:
+        pass
+
+
+def _percentiles_ms(ts) -> dict:
+    ts = np.asarray(ts[1:]) * 1e3  # the first sample includes one-off set-up (solver memory)
+    return {"median_ms": float(np.median(ts)), "p99_ms": float(np.percentile(ts, 99)), "max_ms": float(ts.max())}
+
+
+def under_load(model, configs: dict, plant, dt: float, n_steps: int = N_STEPS) -> dict:
+    """Issue #11 item 4: solve times while the other core is busy.
+
+    The benchmark is pinned to one core (``os.sched_setaffinity``) and a second process spinning
+    ``while True: pass`` to the other, for the whole measurement. Per sample both the wall time of
+    ``controller.step`` and its CPU time (``time.thread_time``: this thread only, so time the
+    scheduler gave to other processes on the same core is not counted) are recorded. On a machine
+    shared with other jobs the wall figures include their preemptions; the CPU figures are the
+    controller's own cost. Goals: p99 ≤ 5 ms and median ≤ 1.0 ms.
+    """
+    import multiprocessing as mp
+
+    from rovctl.control.nmpc import NMPCController
+
+    out: dict = {"how": "bench pinned to one core, a busy-loop process pinned to the other; wall = "
+                        "perf_counter, cpu = thread_time per controller.step"}
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    load = None
+    if len(cores) >= 2:
+        ctx = mp.get_context("fork")
+        load = ctx.Process(target=_spin, daemon=True)
+        load.start()
+        os.sched_setaffinity(load.pid, {cores[1]})
+        os.sched_setaffinity(0, {cores[0]})
+        out["cores"] = {"bench": cores[0], "load": cores[1]}
+    else:
+        out["cores"] = "single core: no separate load process"
+    try:
+        for name, cfg in configs.items():
+            ctrl = NMPCController(model, cfg).prepare()
+            ref0 = moving_reference(0.0)
+            x = np.concatenate([ref0.eta_d + np.array([0.5, -0.5, 0.3, 0.0, 0.0, 0.2]), np.zeros(6)])
+            wall, cpu, fails, X, U = [], [], 0, [x.copy()], []
+            for k in range(n_steps):
+                t = k * dt
+                r = moving_reference(t)
+                c0, w0 = time.thread_time(), time.perf_counter()
+                u = ctrl.step(t, x, r)
+                wall.append(time.perf_counter() - w0)
+                cpu.append(time.thread_time() - c0)
+                fails += int(ctrl.info["failed"])
+                U.append(u.copy())
+                x = np.array(plant(x, u)).ravel()
+                X.append(x.copy())
+            run = {"t": np.arange(n_steps + 1) * dt, "X": np.array(X), "U": np.array(U)}
+            c = _percentiles_ms(cpu)
+            out[name] = {"N": cfg.N, "wall": _percentiles_ms(wall), "cpu": c, "failures": fails,
+                         "tracking_cost": tracking_cost(run, ctrl), "position_rms_m": position_rms(run),
+                         "goals_cpu": {"p99_le_5_ms": c["p99_ms"] <= 5.0, "median_le_1_ms": c["median_ms"] <= 1.0}}
+    finally:
+        if load is not None:
+            load.terminate()
+            load.join()
+            os.sched_setaffinity(0, set(cores))
+    return out
+
+
 def run() -> dict:
     """Measure every variant; returns the JSON-ready figures."""
     import casadi as ca
@@ -260,6 +334,15 @@ def run() -> dict:
             ph = r["phases_s"][1:] * 1e3
             out["variants"][name]["preparation_median_ms"] = float(np.median(ph[:, 0]))
             out["variants"][name]["feedback_median_ms"] = float(np.median(ph[:, 1]))
+    if not only or "under_load" in only:
+        out["under_load"] = under_load(model, {
+            "rti_hpipm_compiled": variants["rti_hpipm_compiled"],
+            "rti_hpipm_compiled_N15": variants["rti_hpipm_compiled"].replace(N=15),
+            "rti_hpipm_compiled_N10": variants["rti_hpipm_compiled"].replace(N=10),
+        }, plant, base.dt)
+    if only and "do_mpc_default" not in only:
+        out["casadi"] = ca.__version__
+        return out
     try:
         import do_mpc
 

@@ -51,6 +51,25 @@ CASES = {
     "survey beyond saturation (0.6 m/s, 0.3 m/s current along the lines)": (
         SC / "survey.toml", {"survey": {"speed": 0.6}, "current": {"speed": 0.3, "direction_deg": 0.0}}),
 }
+
+
+def _scaled_mass_and_damping(factor: float) -> dict:
+    """plant.theta overrides: every non-zero M_*, D_l_*, D_q_* of Minerva's file × ``factor``."""
+    from rovctl import load_model
+
+    theta = load_model(ROOT / "models" / "minerva.toml").theta_dict()
+    return {k: factor * v for k, v in theta.items() if k.startswith(("M_", "D_l_", "D_q_")) and v != 0.0}
+
+
+# issue 11's cases: where the NMPC without a disturbance model fell short of the MRAC
+CASES.update({
+    "survey, plant M and D ×1.5": (SC / "survey.toml", {"plant": {"theta": _scaled_mass_and_damping(1.5)}}),
+    "survey, 0.3 m/s at 135°, ±50 % plant errors, 20 % sonar drop-outs": (
+        SC / "survey.toml", {"current": {"speed": 0.3, "direction_deg": 135.0}, "plant": {"parameter_error": 0.5},
+                             "sensors": {"sonar": {"dropout_probability": 0.2}}}),
+    "AUV layout (survey_auv.toml), 0.3 m/s at 45°": (
+        SC / "survey_auv.toml", {"current": {"speed": 0.3, "direction_deg": 45.0}}),
+})
 KEYS = (("waypoints_reached", "{:.0f}"), ("rms_position_error_m", "{:.3f}"), ("cross_track_rms_m", "{:.3f}"),
         ("altitude_rms_error_m", "{:.3f}"), ("min_altitude_m", "{:.2f}"), ("coverage_fraction", "{:.3f}"),
         ("saturation_fraction", "{:.3f}"), ("thrust_effort_Ns", "{:.4g}"), ("solve_time_median_ms", "{:.2f}"),

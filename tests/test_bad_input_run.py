@@ -468,3 +468,24 @@ def test_mathtext_name_plots(tmp_path, capsys, command, src):
     pngs = list(out.rglob("*.png"))
     assert pngs, "no plots written"
     assert all(p.stat().st_size > 0 for p in pngs)
+
+
+def test_compare_refuses_an_nmpc_set_up_that_does_not_fit_the_vessel_before_any_run(tmp_path, capsys, monkeypatch):
+    """Minerva's five per-thruster NMPC weights on the eight-thruster BlueROV2: `rovctl compare
+    --controllers mrac,nmpc` used to fly the MRAC (minutes) and then fail on the NMPC. The preflight of
+    every controller's scenario now refuses it first: one line naming the set-up file and the weights,
+    exit 2, no run started, nothing written."""
+    from rovctl.studies import compare as compare_mod
+
+    def no_run(*a, **k):
+        raise AssertionError("a run started before the NMPC set-up was checked")
+
+    monkeypatch.setattr(compare_mod, "run", no_run)
+    out = tmp_path / "cmp"
+    code, stdout, err = _run(["compare", ROOT / "scenarios" / "bluerov2_survey.toml", "--controllers", "mrac,nmpc",
+                              "--set", "controller.nmpc.weights.effort=[1e-3,1e-3,1e-3,1e-3,1e-3]", "--out", out],
+                             capsys)
+    assert code == 2 and "Traceback" not in err, err
+    line = err.strip()
+    assert "\n" not in line and "8 entries" in line and "got 5" in line and "weights" in line, line
+    assert not out.exists()

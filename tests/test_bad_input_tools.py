@@ -242,6 +242,7 @@ OUT_COMMANDS = {
     "identify": lambda log, o: ["identify", str(log), "--model", str(MINERVA), "--out", o],
     "codegen": lambda log, o: ["codegen", "--model", str(MINERVA), "--out", o],
     "allocation-study": lambda log, o: ["allocation-study", "--model", str(MINERVA), "--out", o, "--samples", "3"],
+    "excite": lambda log, o: ["excite", "--model", str(MINERVA), "--out", o],
 }
 #: the function of each command that does the work: it must not be reached with a bad --out
 WORK = {
@@ -249,6 +250,7 @@ WORK = {
     "identify": ("rovctl.commands.identify", "identify"),
     "codegen": ("rovctl.commands.codegen", "write_model_code"),
     "allocation-study": ("rovctl.commands.allocation_study", "run_study"),
+    "excite": ("rovctl.studies.excitation_design", "design_report"),
 }
 
 

@@ -307,6 +307,37 @@ def test_failure_rule_from_T(heavy):
     assert not sway_lost(thrust_configuration(auv), np.zeros(4, bool))
 
 
+def test_default_dof_weights_come_from_T(heavy):
+    """The allocator's default DOF weights follow from what T actuates: all six on the BlueROV2 (rank 6), so
+    its QP weighs a pitch demand like the others; Minerva's unactuated pitch keeps 0.01 (its allocation is
+    unchanged, with and without the lateral thruster).
+
+    Reference: the QP's closed form. With W = I, Q = SLACK_SCALE · I (all weights 1) and no bound active,
+    min uᵀWu + (Tu − τ)ᵀQ(Tu − τ) has u = (W + TᵀQT)⁻¹TᵀQτ (Fossen 2011 §11.2.2, the weighted
+    least-squares allocation with slack). The QP reproduces it to its solver's tolerance, 1e-8 N (measured
+    2e-10); with pitch at 0.01 the two differ by ≈ 1e-2 N and the pitch residual is 100 times larger
+    (5e-4 against 5e-6 N·m), so the check tells the weights apart.
+    """
+    from rovctl.control.allocation import (DEFAULT_DOF_WEIGHTS, SLACK_SCALE, default_dof_weights,
+                                           make_allocator)
+
+    T = thrust_configuration(heavy)
+    np.testing.assert_array_equal(default_dof_weights(T), np.ones(6))
+    tau = np.array([20.0, -10.0, 15.0, 1.0, 2.0, -1.5])
+    res = make_allocator(heavy, "qp").allocate(tau)
+    Q = SLACK_SCALE * np.eye(6)
+    u = np.linalg.solve(np.eye(T.shape[1]) + T.T @ Q @ T, T.T @ Q @ tau)
+    lo, hi = force_bounds(heavy)
+    assert np.all((u > lo) & (u < hi))  # no bound active: the closed form is the QP's solution
+    np.testing.assert_allclose(res.u, u, atol=1e-8)
+    # the pitch residual is of the order of the other DOFs' (the slack's price is the same in all six)
+    resid = np.abs(res.tau_achieved - tau)
+    assert resid[4] < 2 * np.max(np.delete(resid, 4))
+    for name in ("minerva.toml", "minerva_no_lateral.toml"):
+        Tm = thrust_configuration(load_vessel(ROOT / "models" / name))
+        np.testing.assert_array_equal(default_dof_weights(Tm), DEFAULT_DOF_WEIGHTS)
+
+
 # --------------------------------------------------------------------------------------------
 # the CLI with --model models/bluerov2_heavy.toml
 
@@ -372,7 +403,7 @@ def test_cli_tour_on_the_bluerov2(tmp_path, capsys, pwm_log):
 
 
 def test_identify_cli_on_the_bluerov2(tmp_path, capsys, pwm_log):
-    assert main(["identify", str(pwm_log), "--model", str(HEAVY), "--out", str(tmp_path / "ident")]) == 0
+    assert main(["identify", str(pwm_log), "--model", str(HEAVY), "--out", str(tmp_path / "ident"), "--no-replay"]) == 0
     capsys.readouterr()
     ident = load_vessel(tmp_path / "ident" / "model.toml")
     assert ident.thrust_map == "chart" and ident.thrust_chart.voltage == 16.0

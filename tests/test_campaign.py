@@ -308,3 +308,32 @@ def test_bad_fixed_override_is_refused_before_any_run(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "plant.umbilicus" in err[0]
     assert not (out / "results.csv").exists()
+
+
+def test_tether_dimensions_set_the_truth_plant_s_umbilical(tmp_path):
+    """The tether dimensions (issue 14): ``umbilical`` sets ``plant.umbilical`` and ``tether_length`` the
+    ``[umbilical]`` table's length; the run's scenario, loaded with those overrides, flies the MoorDyn
+    tether of that length (or none), paired on the same sample."""
+    from rovctl.mission.scenario import load_scenario
+
+    root = Path(__file__).resolve().parents[1]
+    text = textwrap.dedent(f"""
+        [campaign]
+        name = "tether"
+        scenario = "{root / 'scenarios' / 'survey.toml'}"
+        runs = 4
+        seed = 3
+        [dimensions]
+        tether_length = {{ min = 100.0, max = 200.0 }}
+        umbilical = {{ each = ["none", "moordyn"] }}
+        """)
+    specs = run_specs(load_campaign(_write_campaign(tmp_path, text=text)))
+    assert [s.values["umbilical"] for s in specs] == ["none", "moordyn", "none", "moordyn"]
+    for s in specs:
+        assert s.overrides["plant"] == {"umbilical": s.values["umbilical"]}
+        assert s.overrides["umbilical"] == {"length": s.values["tether_length"]}
+        assert 100.0 <= s.values["tether_length"] <= 200.0
+        sc = load_scenario(root / "scenarios" / "survey.toml", overrides=s.overrides)
+        assert sc.plant.umbilical == s.values["umbilical"]
+        assert sc.umbilical.length == s.values["tether_length"]
+    assert specs[0].seed == specs[1].seed and specs[0].values["tether_length"] == specs[1].values["tether_length"]

@@ -116,6 +116,48 @@ def test_the_same_scenario_again_loads_its_library_without_building_the_step(mon
     assert compiled.warm_key(again, "survey", 100) == key
     second = run(again, engine="compiled")
     np.testing.assert_array_equal(first.data, second.data)
+    # a structural change (another survey rectangle: other lines, another seabed grid) has another key
     other = load_scenario(ROOT / "scenarios" / "survey.toml",
-                          overrides={**over, "current": {"speed": 0.31}})
+                          overrides={**over, "survey": {"size": [24.0, 12.0]}})
     assert compiled.warm_key(other, "survey", 100) != key
+
+
+# one change of each value field (compiled.SURVEY_VALUE_FIELDS) away from scenarios/survey.toml
+_VALUE_CHANGES = {
+    ("scenario", "name"): {"scenario": {"name": "renamed"}},
+    ("scenario", "description"): {"scenario": {"description": "another text"}},
+    ("scenario", "seed"): {"scenario": {"seed": 7}},
+    ("plant", "parameter_error"): {"plant": {"parameter_error": 0.4}},
+    ("plant", "theta"): {"plant": {"theta": {"zgW_minus_zbB": 1000.0, "M_11": 500.0}}},
+    ("current",): {"current": {"speed": 0.0, "direction_deg": 200.0, "speed_std": 0.05, "direction_std_deg": 10.0}},
+    ("sensors", "sonar", "dropout_probability"): {"sensors": {"sonar": {"dropout_probability": 0.0}}},
+}
+
+
+def _step_digest(scenario) -> str:
+    import hashlib
+
+    from rovctl.mission import compiled
+    from rovctl.mission.simulate import _assemble
+
+    step = compiled.SurveyLoop.__new__(compiled.SurveyLoop).compose(_assemble(scenario, native=False))
+    return hashlib.sha256(step.serialize().encode()).hexdigest()
+
+
+def test_value_fields_change_the_step_s_values_not_its_graph():
+    """``warm_key`` leaves out the survey fields that enter the step only as values, so a campaign sample
+    loads the library without building the step. That is right only if each such field leaves the step's
+    graph unchanged: its serialised digest (what the library is compiled from) is checked against the
+    base scenario's for a change of every listed field, and a structural change (the survey rectangle)
+    must change it — otherwise the digest would not be a witness."""
+    from rovctl.mission import compiled
+
+    assert set(_VALUE_CHANGES) == set(compiled.SURVEY_VALUE_FIELDS)
+    path = ROOT / "scenarios" / "survey.toml"
+    base = load_scenario(path)
+    base_digest, base_key = _step_digest(base), compiled.warm_key(base, "survey", 100)
+    for field, over in _VALUE_CHANGES.items():
+        changed = load_scenario(path, overrides=over)
+        assert compiled.warm_key(changed, "survey", 100) == base_key, field
+        assert _step_digest(changed) == base_digest, f"{field} changes the compiled step's graph"
+    assert _step_digest(load_scenario(path, overrides={"survey": {"size": [24.0, 12.0]}})) != base_digest

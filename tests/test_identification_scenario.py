@@ -37,8 +37,10 @@ def emulated(tmp_path_factory):
 
 
 def _identify(log, out, window):
+    # θ is what is checked here: the replay validation (≈ 6 s on this 30 000-row log) is tested in
+    # tests/test_identify.py and tests/test_output_error.py
     code = main(["identify", str(log), "--model", str(ROOT / "models" / "minerva.toml"), "--out", str(out),
-                 "--window", str(window)])
+                 "--window", str(window), "--no-replay"])
     assert code == 0
     return json.loads((out / "identification.json").read_text())["parameters"]
 

@@ -255,7 +255,10 @@ def test_cli_writes_loadable_model_json_and_plot(tmp_path, nominal, rich_log, ca
     n = 3000  # 300 s keeps the test short
     log = _write_csv(tmp_path / "log.csv", COLUMNS, np.column_stack([t, tau, X])[:n])
     out = tmp_path / "ident"
-    assert main(["identify", str(log), "--model", str(MODEL_FILE), "--out", str(out), "--holdout", "0.25"]) == 0
+    # the replay at the log's own 0.1 s: the log is the truth's RK4 at 0.1 s, so the truth's θ would replay it
+    # exactly and what remains is the θ error alone
+    assert main(["identify", str(log), "--model", str(MODEL_FILE), "--out", str(out), "--holdout", "0.25",
+                 "--replay-max-step", "0.1"]) == 0
     data = json.loads((out / "identification.json").read_text())
     assert set(data["parameters"]) == set(nominal.theta_names)
     for entry in data["parameters"].values():
@@ -268,4 +271,31 @@ def test_cli_writes_loadable_model_json_and_plot(tmp_path, nominal, rich_log, ca
     np.testing.assert_allclose(theta_from_parameters(params), est, rtol=1e-12, atol=1e-12)
     assert params.thruster_names == nominal.params.thruster_names
     assert (out / "identification.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "holdout NRMSE" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "holdout NRMSE" in printed and "replay NRMSE (1 s ahead), identified / nominal" in printed
+    # the whole log replayed as `rovctl replay` does, at the equation-error θ (within 5 % of the truth) and at
+    # the model file's (10–30 % off): 1 s ahead from every logged sample and re-initialised every 10 s, the
+    # identified model is at least 5× closer to the log in every state (measured ≥ 17.7× closer; NRMSE ≤ 1.2e-3)
+    rep = data["replay"]
+    assert set(rep["nrmse"]) == {"identified", "nominal"}
+    assert rep["settings"]["command"].startswith(f"rovctl replay {log} --model {out / 'model.toml'} --max-step 0.1")
+    for kind in ("k_step_ahead", "reset_every"):
+        ident, nom = rep["nrmse"]["identified"][kind], rep["nrmse"]["nominal"][kind]
+        assert set(ident) == set(STATE_NAMES)
+        assert all(ident[s] < 0.2 * nom[s] for s in STATE_NAMES), (kind, ident, nom)
+
+
+def test_cli_replay_options_are_checked_before_any_work(tmp_path, short_log, capsys):
+    t, tau, X = short_log
+    log = _write_csv(tmp_path / "log.csv", COLUMNS, np.column_stack([t, tau, X]))
+    span = t[-1] - t[0]
+    for extra, key in ((["--replay-horizon", "-1"], "--replay-horizon"), (["--replay-max-step", "0"], "--replay-max-step"),
+                       (["--replay-reset-every", "nan"], "--replay-reset-every"),
+                       (["--replay-horizon", str(span + 1)], "--replay-horizon"),
+                       (["--method", "output-error", "--replay-horizon", str(span + 1)], "--replay-horizon")):
+        out = tmp_path / "out"
+        code = main(["identify", str(log), "--model", str(MODEL_FILE), "--out", str(out), *extra])
+        err = capsys.readouterr().err
+        assert code == 2, extra
+        assert len(err.strip().splitlines()) == 1 and key in err, err
+        assert not out.exists()

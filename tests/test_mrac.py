@@ -16,7 +16,7 @@ from rovctl.config import Table
 from rovctl.errors import InputError
 from rovctl.vessel.integrators import rk4_step
 from rovctl.control.mrac import MRAC, MRACConfig, load_theta_file, save_theta_file
-from rovctl.vessel.model import VesselModel
+from rovctl.vessel.model import rotation
 
 
 def _cfg(**kw):
@@ -171,3 +171,72 @@ def test_unknown_mrac_key_is_an_error():
         _cfg(K_i=1.0)
     with pytest.raises(InputError, match=r"controller\.mrac\.K_p"):
         MRACConfig.from_table(Table({"K_p": [1, 2], "K_d": 1, "lambda_0": 1}, "t.toml", "controller.mrac"))
+
+
+def _circuit_with_ned_force(model, frame, f_n, T=120.0, dt=0.1):
+    """A closed circuit (radius 3 m, one lap per 60 s, heading along the path, so ψ turns through 2π per
+    lap) flown by the MRAC against a constant NED force f_n on the thesis-model plant, whose θ is the
+    controller's own but for w = 0. Only ŵ adapts; returns ŵ and the horizontal position error per sample."""
+    cfg = _cfg(Gamma={"M": 0.0, "D_l": 0.0, "D_q": 0.0, "K_cd": 0.0, "restoring": 0.0, "w": 50.0},
+               adapt=["w"], disturbance_frame=frame)
+    th = np.array(model.theta_nominal)
+    iw = model.theta_index("w_1")
+    th[iw:iw + 6] = 0.0
+    ctrl = MRAC(model, cfg, dt, theta_hat0=th, native=False)
+    step = rk4_step(model.dynamics_theta, dt, n_substeps=2)
+    r, om, centre = 3.0, 2 * np.pi / 60.0, np.array([10.0, 0.0, 10.0])
+
+    def ref(t):
+        a = om * t
+        return _ref([centre[0] + r * np.sin(a), centre[1] - r * np.cos(a), centre[2], 0.0, 0.0, a],
+                    np.array([r * om * np.cos(a), r * om * np.sin(a), 0, 0, 0, om]),
+                    np.array([-r * om * om * np.sin(a), r * om * om * np.cos(a), 0, 0, 0, 0]))
+
+    x = np.concatenate([ref(0.0).eta_d, [r * om, 0, 0, 0, 0, om]])
+    w_hat, err = [], []
+    for k in range(int(round(T / dt))):
+        tau = ctrl.step(k * dt, x, ref(k * dt))
+        # the force on the plant: f_n resolved in the body, w = Rᵀ(Θ) f_n (Fossen 2011 eq. 2.18)
+        disturbance = np.concatenate([rotation(x[3:6]).T @ f_n, np.zeros(3)])
+        x = np.array(step(x, tau + disturbance, th)).ravel()
+        w_hat.append(ctrl.theta_hat[iw:iw + 6].copy())
+        err.append(x[0:2] - ref((k + 1) * dt).eta_d[0:2])
+    return np.array(w_hat), np.array(err)
+
+
+def test_ned_disturbance_estimate_converges_to_the_applied_force_around_a_circuit(model):
+    """disturbance_frame = "ned": ŵ_1…3 estimate the NED force itself, which is constant, so around a closed
+    circuit they converge to the applied force (the truth) and stay there while the heading turns; the
+    thesis's body-frame ŵ must instead follow Rᵀ(ψ) f_n, a vector turning once per lap, so it rotates and
+    lags, and the lag is a tracking error.
+
+    Reference: the applied f_n = (30, −20, 0) N. The model is otherwise exact, so the NED estimate's error
+    over the second lap is only the tail of its transient: 0.5 % of |f_n| (measured 0.09 N of 36 N, a
+    factor 2 of margin). The body estimate must rotate: each horizontal component's standard deviation
+    over the lap is that of a vector of length ≈ |f_n| turning once, |f_n|/√2 ≈ 25 N; more than 10 N is
+    asked (measured 19 N, the lag shrinks its amplitude). The position error with the NED estimate is at
+    least 20 times smaller (measured 3e-4 against 0.056 m).
+    """
+    f_n = np.array([30.0, -20.0, 0.0])
+    lap = slice(-600, None)  # the second lap (60 s at dt = 0.1 s)
+    w_ned, e_ned = _circuit_with_ned_force(model, "ned", f_n)
+    w_body, e_body = _circuit_with_ned_force(model, "body", f_n)
+    assert np.max(np.abs(w_ned[lap, 0:3] - f_n)) < 0.005 * np.linalg.norm(f_n)
+    assert np.all(np.std(w_body[lap, 0:2], axis=0) > 10.0)
+    rms_ned = np.sqrt(np.mean(np.sum(e_ned[lap] ** 2, axis=1)))
+    rms_body = np.sqrt(np.mean(np.sum(e_body[lap] ** 2, axis=1)))
+    assert rms_ned < rms_body / 20
+
+
+def test_disturbance_frame_is_checked_and_body_is_the_thesis(model):
+    """The thesis's body frame is the default; an unknown frame is a one-line error naming the key. At
+    ψ = 0 and φ = θ = 0, R = I, so both frames give the same τ to rounding."""
+    assert _cfg().disturbance_frame == "body"
+    with pytest.raises(InputError, match=r"controller\.mrac\.disturbance_frame"):
+        _cfg(disturbance_frame="earth")
+    th = np.array(model.theta_nominal)
+    a = MRAC(model, _cfg(), 0.05, theta_hat0=th, native=False)
+    b = MRAC(model, _cfg(disturbance_frame="ned"), 0.05, theta_hat0=th, native=False)
+    x = np.concatenate([[10.0, 0.0, 10.0, 0.0, 0.0, 0.0], [0.1, 0.0, 0.0, 0.0, 0.0, 0.0]])
+    ref = _ref([10.5, 0.2, 10.0, 0.0, 0.0, 0.0])
+    np.testing.assert_allclose(a.step(0.0, x, ref), b.step(0.0, x, ref), rtol=1e-12, atol=1e-12)

@@ -268,6 +268,41 @@ def test_prediction_with_theta_uses_dynamics_theta(model):
     assert np.linalg.norm(u2 - u0) > 1.0
 
 
+def _target_function(ctrl):
+    """The stage target (η_s, ν_s, u_r) of the controller as a Function of its parameter vector."""
+    import casadi as ca
+
+    ps = ctrl._pslices
+    p = ca.SX.sym("p", ctrl._np)
+    Tp = ca.reshape(p[ps["T_pinv"]], ctrl.nu, 6)
+    out = ctrl._steady_target(p[ps["eta_d"]], p[ps["nu_d"]], ctrl._d_used(p), p[3:5], Tp, p[ps["u_min"]],
+                              p[ps["u_max"]], p[ps["underactuated"]])
+    return ca.Function("target", [p], list(out))
+
+
+def test_target_uses_the_prediction_models_theta(model):
+    """The thrust target u_r is the steady state of the *prediction* model (its θ), not of the
+    vessel file's nominal θ. Reference: translation invariance — with the cable spring K_cd = 0
+    nothing in the model depends on the position, so u_r at (20, 5, 30) m equals u_r at the origin
+    (to rounding, 1e-9 N). With the file's K_cd = −10 N/m the two differ by the spring's
+    ≈ 10 N/m × 30 m = 300 N, which the survey's NMPC was fed before issue #11's fix."""
+    theta = np.array(model.theta_nominal)
+    names = list(model.theta_names)
+    for n in ("K_cd_1", "K_cd_2", "K_cd_3"):
+        theta[names.index(n)] = 0.0
+    nu_d = np.array([0.3, 0.0, 0.05, 0.0, 0.0, 0.0])
+    near, far = np.zeros(6), np.array([20.0, 5.0, 30.0, 0.0, 0.0, 0.0])
+    for th, same in ((theta, True), (None, False)):
+        ctrl = NMPCController(model, BASE.replace(N=2), theta=th)
+        f = _target_function(ctrl)
+        u = [np.array(f(ctrl._parameters(np.concatenate([eta, nu_d]), Ref(eta, np.zeros(6), np.zeros(6), nu_d)))[2]).ravel()
+             for eta in (near, far)]
+        if same:
+            np.testing.assert_allclose(u[1], u[0], atol=1e-9)
+        else:
+            assert np.linalg.norm(ctrl.T @ (u[1] - u[0])) > 100.0  # the nominal file's spring at 30 m
+
+
 # ------------------------------------------------------------------------------------------
 # heading wrap
 

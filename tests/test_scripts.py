@@ -29,7 +29,7 @@ def test_sea_trial_smoke(tmp_path):
     assert (tmp_path / "summary.md").is_file() and (tmp_path / "replay" / "replay.png").is_file()
 
 
-@pytest.mark.parametrize("case", ["thesis", "survey beyond"])
+@pytest.mark.parametrize("case", ["thesis", "survey, 0.3 m/s current"])
 def test_compare_controllers_smoke(tmp_path, case):
     mod = _load("compare_controllers")
     assert mod.main(["--out", str(tmp_path), "--no-plots", "--duration", "10", "--cases", case,

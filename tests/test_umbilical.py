@@ -170,6 +170,7 @@ def test_umbilical_table_validation():
 
 
 def test_rov_out_of_reach_is_an_input_error():
-    cfg = UmbilicalConfig.from_dict({"length": 50.0, "settle_time": 0.0})
+    # 10 segments: 40 segments of 1.25 m would need a step below 0.8 ms (the axial stability check)
+    cfg = UmbilicalConfig.from_dict({"length": 50.0, "settle_time": 0.0, "segments": 10})
     with pytest.raises(InputError, match="beyond the tether length"):
         MoorDynUmbilical(cfg, [100.0, 0.0, 30.0, 0.0, 0.0, 0.0])

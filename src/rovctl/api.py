@@ -428,7 +428,7 @@ def replay(log, model, out=None, x0=None, form: str = "thesis", max_step: float 
 
 def identify(log, model, out=None, form: str = "thesis", holdout: float = 0.2, window: float = 1.0,
              polyorder: int = 3, regularisation: float = 1e-6, excitation_threshold: float = 0.05,
-             inputs: str = "auto", **options):
+             inputs: str = "auto", replay: bool = True, **options):
     """Estimate θ from a log: ``rovctl identify LOG.csv --model VESSEL [--out DIR] [--window S] …``.
 
     Parameters
@@ -442,6 +442,9 @@ def identify(log, model, out=None, form: str = "thesis", holdout: float = 0.2, w
         DIR/identification.png.
     form, holdout, window, polyorder, regularisation, excitation_threshold, inputs
         As the command's options of the same names (``--excitation-threshold`` …).
+    replay : bool
+        Replay the log through the identified and the nominal model (``rovctl replay``'s machinery) and
+        report the NRMSE per state in ``identification.json``, as the command does (``--no-replay``: False).
     **options
         Further keyword arguments of :func:`rovctl.studies.identify.identify`.
 
@@ -465,7 +468,7 @@ def identify(log, model, out=None, form: str = "thesis", holdout: float = 0.2, w
     columns, data = read_csv_table(table) if isinstance(table, Path) else table
     result = estimate(columns, data, m, holdout=holdout, regularisation=regularisation, window=window,
                       polyorder=polyorder, excitation_threshold=excitation_threshold, inputs=inputs, source=source,
-                      **options)
+                      replay=replay, **options)
     if out is not None:
         write_identification(result, out, m, vessel_document(model), identification_header(result, source, model))
     return result

@@ -32,6 +32,7 @@ COMMANDS = {
     "campaign": ("campaign", "Monte Carlo campaign over parameter errors, currents, sensors, faults and controllers"),
     "replay": ("replay", "replay a log's inputs through the model and compare with its logged states"),
     "identify": ("identify", "identify the model's parameters θ from a log (τ or rpm and states)"),
+    "excite": ("excite", "design an identification manoeuvre (D-optimal multi-sine) and its expected errors"),
     "thrusters": ("thrusters", "thrust configuration T, force bounds, actuated DOFs, roll/pitch modes"),
     "allocate": ("allocate", "allocate τ to thruster forces and rpm"),
     "allocation-study": ("allocation_study",

@@ -16,8 +16,9 @@ def register(sub, summary: str) -> None:
         "(--method output-error; docs/identification.md); parameters the log does not excite keep the model "
         "file's values. Writes "
         "DIR/model.toml (the vessel file with the identified values), DIR/identification.json (per θ: "
-        "estimate, std_error, relative_change, excited; holdout_nrmse per logged state; the method) and "
-        "DIR/identification.png (free simulation over logged motion on the hold-out).",
+        "estimate, std_error, relative_change, excited; holdout_nrmse per logged state; replay: the whole log "
+        "replayed as `rovctl replay` does, at the identified and the nominal θ, NRMSE per logged state; the "
+        "method) and DIR/identification.png (free simulation over logged motion on the hold-out).",
     )
     p.add_argument("log", type=Path, metavar="LOG.csv", help="log: t, tau_X…tau_N or rpm_<thruster>, states")
     p.add_argument("--model", required=True, type=Path, help="vessel file (models/*.toml): nominal θ")
@@ -39,6 +40,15 @@ def register(sub, summary: str) -> None:
                    help="output error: samples per shooting segment (default 10)")
     p.add_argument("--max-step", type=float, default=0.05, metavar="SECONDS",
                    help="output error: largest RK4 substep, s (default 0.05)")
+    p.add_argument("--no-replay", action="store_true",
+                   help="skip the replay validation (the whole log replayed at the identified and the nominal θ)")
+    p.add_argument("--replay-horizon", type=float, default=1.0, metavar="SECONDS",
+                   help="replay validation: k-step-ahead horizon, s (default 1; 0: none; needs all 12 states logged)")
+    p.add_argument("--replay-reset-every", type=float, default=10.0, metavar="SECONDS",
+                   help="replay validation: re-initialise from the log every S s (default 10; 0: none; needs all "
+                   "12 states logged)")
+    p.add_argument("--replay-max-step", type=float, default=0.01, metavar="SECONDS",
+                   help="replay validation: largest RK4 substep, s (default 0.01, as rovctl replay)")
     p.set_defaults(func=run)
 
 
@@ -53,10 +63,11 @@ def run(args) -> int:
     from .. import load_model
     from ..errors import InputError
     from ..io import check_input_file, check_output_dir, read_csv_table
-    from ..studies.identify import identification_header, vessel_document, write_identification
+    from ..studies.identify import check_replay_options, identification_header, vessel_document, write_identification
 
     check_output_dir(args.out, "--out")  # before any work
     check_input_file(args.log)
+    check_replay_options(args.replay_horizon, args.replay_reset_every, args.replay_max_step)
     if args.method == "output-error" and args.segment < 1:
         raise InputError(f"must be an integer ≥ 1, got {args.segment}", key="--segment")
     model = load_model(args.model, args.form)
@@ -65,7 +76,8 @@ def run(args) -> int:
     columns, data = read_csv_table(args.log)
     options = dict(holdout=args.holdout, regularisation=args.regularisation, window=args.window,
                    polyorder=args.polyorder, excitation_threshold=args.excitation_threshold, inputs=args.input,
-                   source=str(args.log))
+                   source=str(args.log), replay=not args.no_replay, replay_horizon=args.replay_horizon,
+                   replay_reset_every=args.replay_reset_every, replay_max_step=args.replay_max_step)
     if args.method == "output-error":
         from ..studies.output_error import identify_output_error
 
@@ -85,6 +97,12 @@ def run(args) -> int:
     if result.settings.get("holdout_diverged_at_s") is not None:
         print(f"the free simulation of the identified model diverged at t = "
               f"{result.settings['holdout_diverged_at_s']:.6g} s of the hold-out (NRMSE null)")
+    if result.replay:
+        nr = result.replay["nrmse"]
+        kind = next((k for k in ("k_step_ahead", "free_run") if nr["identified"][k] is not None), "free_run")
+        what = (f"{result.replay['settings']['horizon_s']:g} s ahead" if kind == "k_step_ahead" else "free run")
+        print(f"replay NRMSE ({what}), identified / nominal: " + ", ".join(
+            f"{s} {v:.3g} / {nr['nominal'][kind].get(s, float('nan')):.3g}" for s, v in nr["identified"][kind].items()))
     for k, v in paths.items():
         print(f"{k}: {v}")
     return 0

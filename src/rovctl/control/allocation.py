@@ -61,6 +61,7 @@ from ..vessel.thrusters import (
     force_to_command,
     lumped_configuration,
     mapping_coefficients,
+    independent_dofs,
     neutral_command,
     thrust_configuration,
     thruster_index,
@@ -71,6 +72,8 @@ __all__ = [
     "ALLOCATION",
     "METHODS",
     "DEFAULT_DOF_WEIGHTS",
+    "UNACTUATED_DOF_WEIGHT",
+    "default_dof_weights",
     "SLACK_SCALE",
     "BEYOND_REACH",
     "KKT_TOL",
@@ -92,10 +95,44 @@ __all__ = [
 
 METHODS = ("qp", "pinv", "thesis")
 
-#: default DOF priorities (surge, sway, heave, roll, pitch, yaw). Minerva cannot produce a pitch
-#: moment independently of surge and heave (see rovctl.studies.controllability), so an unattainable pitch
-#: demand is sacrificed before the position and heading DOFs.
+#: Minerva's default DOF priorities (surge, sway, heave, roll, pitch, yaw), as
+#: ``default_dof_weights(T_minerva)`` gives them: Minerva cannot produce a pitch moment independently of
+#: surge and heave (see rovctl.studies.controllability), so an unattainable pitch demand is sacrificed
+#: before the position and heading DOFs. Kept for reference; the default of an allocator is computed
+#: from its vessel's T (:func:`default_dof_weights`).
 DEFAULT_DOF_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 0.01, 1.0)
+
+#: the weight of an attitude DOF (roll, pitch) the thrusters cannot produce independently of the others
+UNACTUATED_DOF_WEIGHT = 0.01
+
+#: the DOFs a path follower commands (guidance gives position and heading): always weight 1, so a demand
+#: in them is never sacrificed for another (a DOF no thruster acts on has a zero row, whose weight is moot)
+_PATH_DOFS = ("surge", "sway", "heave", "yaw")
+
+
+def default_dof_weights(T) -> np.ndarray:
+    """The default Q diagonal (surge … yaw) of a thrust configuration, from what T actuates.
+
+    Roll and pitch get weight 1 where they are independently actuated
+    (:func:`~rovctl.vessel.thrusters.independent_dofs`: a unit demand e_j is attainable) and
+    :data:`UNACTUATED_DOF_WEIGHT` where they are not — restoring holds an ROV's attitude, so an attitude
+    demand the thrusters can only meet by giving up position or heading is sacrificed first. Surge, sway,
+    heave and yaw (:data:`_PATH_DOFS`) keep weight 1: the mission commands them. The BlueROV2 Heavy
+    (rank 6) gets all ones; Minerva, with or without its lateral thruster (τ_M tied to τ_X and τ_Z;
+    roll independent), gets :data:`DEFAULT_DOF_WEIGHTS`.
+
+    Parameters
+    ----------
+    T : array_like, shape (6, n)
+        Thrust configuration, τ = T u.
+
+    Returns
+    -------
+    ndarray, shape (6,)
+    """
+    actuated = set(independent_dofs(T)) | set(_PATH_DOFS)
+    return np.array([1.0 if d in actuated else UNACTUATED_DOF_WEIGHT for d in DOF_NAMES])
+
 
 #: q in Q = q·diag(dof_weights), relative to W = diag(weights) (N⁻² against N⁻²). With W = I and
 #: forces of a few hundred N the slack of an attainable demand is ≈ 10⁻⁴ N.
@@ -262,11 +299,14 @@ def _number(v, source, key, positive: bool, allow_inf: bool) -> float:
     return float(f.check(v, source, key))
 
 
-def _dof_weights(value, source, key="dof_weights") -> np.ndarray:
+def _dof_weights(value, source, key="dof_weights", T=None):
+    """Validated DOF weights: an array (6,) — the entries a table leaves out, and all six for None, from
+    :func:`default_dof_weights` of ``T``. Without ``T`` (the scenario schema, before the vessel is known)
+    None and a table are validated and returned as they are, for the allocator to complete."""
     if value is None:
-        return np.array(DEFAULT_DOF_WEIGHTS)
+        return None if T is None else default_dof_weights(T)
     if isinstance(value, Mapping):
-        out = np.array(DEFAULT_DOF_WEIGHTS)
+        out = default_dof_weights(T) if T is not None else np.ones(6)
         for name, v in value.items():
             if name not in DOF_NAMES:
                 raise InputError(f"unknown DOF {name!r} (use {', '.join(DOF_NAMES)})", source, f"{key}.{name}")
@@ -280,9 +320,18 @@ def _dof_weights(value, source, key="dof_weights") -> np.ndarray:
             raise InputError(f"must be a list of 6 numbers (surge … yaw), got shape {out.shape}", source, key)
         for i, v in enumerate(out):
             _number(float(v), source, f"{key}[{i}]", False, False)
+    if isinstance(value, Mapping) and T is None:
+        return dict(value)
     if not np.any(out > 0):
         raise InputError("at least one DOF weight must be positive", source, key)
     return out
+
+
+def _dof_weights_field(v):
+    """The schema's value: a tuple of 6, or a table by DOF (completed by the allocator from T)."""
+    if v is None:
+        return None
+    return dict(v) if isinstance(v, Mapping) else tuple(float(x) for x in v)
 
 
 def _rate_limits(v, source, key):
@@ -303,7 +352,9 @@ ALLOCATION = Schema("allocation", {
     "method": choice(METHODS, "qp", "allocation method"),
     "weights": Field("map", None, "W's diagonal by thruster name (default 1)", item=number(gt=0.0)),
     "dof_weights": Field("any", None, "weights of the DOFs surge … yaw (6 numbers or a table by DOF; default "
-                         "DEFAULT_DOF_WEIGHTS)", parser=lambda v, s, k: tuple(float(x) for x in _dof_weights(v, s, k)),
+                         f"1, and {UNACTUATED_DOF_WEIGHT} for roll or pitch where the vessel's T does not actuate it "
+                         "independently)",
+                         parser=lambda v, s, k: _dof_weights_field(_dof_weights(v, s, k)),
                          text="6 numbers ≥ 0 or table by DOF"),
     "rate_limits": Field("any", None, "thruster rate limits: one number or a table by thruster (default: the "
                          "vessel file's)", unit="N/s", parser=_rate_limits, text="number > 0 or table by thruster"),
@@ -319,7 +370,7 @@ class AllocationConfig:
     """Allocation settings as data (a scenario's ``[allocation]`` table).
 
     Keys: ``method`` ("qp", "pinv", "thesis"), ``weights`` ({thruster: w}, W's diagonal, default 1),
-    ``dof_weights`` (6 numbers, surge … yaw, or {dof: w}; default :data:`DEFAULT_DOF_WEIGHTS`),
+    ``dof_weights`` (6 numbers, surge … yaw, or {dof: w}; default :func:`default_dof_weights` of T),
     ``rate_limits`` (N/s: one number or {thruster: r}; default: the model file's), ``failed``
     (thruster names), ``mapping`` ({thruster: other}: use another thruster's rpm mapping, the
     sea-trial bug).
@@ -571,7 +622,7 @@ class Allocator:
         T.setflags(write=False)
         self.T = T
         self.weights = _per_thruster(params, weights, 1.0, "weights", params.source, positive=True, allow_inf=False)
-        self.dof_weights = _dof_weights(dof_weights, params.source)
+        self.dof_weights = _dof_weights(dof_weights, params.source, T=T)
         rl_default = np.array([t.rate_limit for t in params.thrusters])
         if rate_limit is None:
             self.rate_limit = rl_default
@@ -795,7 +846,7 @@ def make_allocator(params: VesselParameters, method="qp", weights=None, dof_weig
     weights : mapping or array_like, optional
         W's diagonal per thruster ({name: w} or (n,)), positive; default 1.
     dof_weights : array_like, shape (6,), optional
-        Q's diagonal (relative), surge … yaw; default :data:`DEFAULT_DOF_WEIGHTS`.
+        Q's diagonal (relative), surge … yaw; default :func:`default_dof_weights` of the vessel's T.
     failed : iterable of str
         Failed thrusters (bounds 0).
     rate_limit : float, mapping or array_like, optional

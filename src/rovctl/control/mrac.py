@@ -18,6 +18,17 @@ V = ½ sᵀ J⁻ᵀ M J⁻¹ s + ½ θ̃ᵀ Γ⁻¹ θ̃ the cross term sᵀ J�
 θ̂̇ = −Γ Φᵀ J⁻¹ s; the + sign makes it grow (the notes' reference implementation diverged with +).
 ``tests/test_mrac.py`` checks the sign against the error dynamics.
 
+Frame of the constant disturbance (``disturbance_frame``): in the thesis w (θ entries w_1 … w_6) is a
+body-frame generalised force, so a current fixed in NED must be re-learnt after every turn. With
+``"ned"`` the force entries w_1 … w_3 are an NED force f_n and enter as Rᵀ(Θ) f_n: by the chain rule the
+regressor's w columns become Φ_w · blkdiag(Rᵀ(Θ), I₃), and θ̂̇ = −ΓΦᵀJ⁻¹s (3.5) with this Φ estimates a
+force that does not turn with the vehicle. The moment entries w_4 … w_6 stay in the body frame: the
+plant's current acts through the diagonal damping at the origin (a force, no lever arm), while the
+constant moments left to w — thruster moment biases, the Munk yaw moment of the relative flow — are
+fixed to the hull or flip with the heading, which an NED moment vector does not represent either; about
+the vertical axis the two frames coincide at small φ, θ; and rotating K, M would couple roll and pitch
+adaptation across each turn (on Minerva pitch is not actuated).
+
 Robustness additions (off in the thesis reproduction): parameter projection onto a box
 [θ_min, θ_max] (Ioannou and Sun 1996 §8.5.5) and σ-modification θ̂̇ += −σΓ(θ̂ − θ̂₀) (Ioannou and
 Kokotović 1983).
@@ -72,6 +83,9 @@ class MRACConfig:
     theta_hat_init : str
         ``"nominal"`` (θ̂₀ = the model file's θ), ``"zero"``, or a path to a θ file written by
         ``rovctl run --save-theta`` (relative to the scenario file).
+    disturbance_frame : str
+        ``"body"`` (the thesis: w_1 … w_6 a body-frame force and moment) or ``"ned"`` (w_1 … w_3 an NED
+        force, entering through Rᵀ(Θ); the moments stay body-frame). See the module docstring.
     controlled : ndarray of bool, shape (6,)
         The DOFs under feedback. In an uncontrolled DOF (pitch with Minerva's thrusters, see
         docs/allocation.md) η̃, η̃̇ and s are zeroed: no feedback, no adaptation from its error; its
@@ -90,6 +104,7 @@ class MRACConfig:
     adapt: tuple = _GROUP_NAMES
     zero_groups: tuple = ()
     theta_hat_init: str = "nominal"
+    disturbance_frame: str = "body"
     controlled: np.ndarray = field(default_factory=lambda: np.ones(6, dtype=bool))
 
     @classmethod
@@ -108,6 +123,7 @@ class MRACConfig:
 
 
 _DOFS = ("surge", "sway", "heave", "roll", "pitch", "yaw")
+_FRAMES = ("body", "ned")
 
 
 def _gamma(v, source, key) -> dict:
@@ -136,6 +152,8 @@ MRAC_SCHEMA = Schema("controller.mrac", {
     "zero_groups": list_of(choice(_GROUP_NAMES), [], "groups removed from the controller (θ̂ = 0)",
                            convert=tuple),
     "theta_hat_init": string("nominal", '"nominal", "zero" or a θ file (rovctl run --save-theta)'),
+    "disturbance_frame": choice(_FRAMES, "body",
+                                'frame of the constant disturbance ŵ: "body" (thesis) or "ned" (w_1…w_3 an NED force)'),
     "controlled_dofs": list_of(choice(_DOFS), list(_DOFS), "the DOFs under feedback", attr="controlled",
                                convert=lambda v: np.array([d in v for d in _DOFS]),
                                unparse=lambda m: [d for d, c in zip(_DOFS, m) if c]),
@@ -171,8 +189,13 @@ def save_theta_file(path, model: VesselModel, theta, note: str = "") -> Path:
     return write_text(path, text)
 
 
-def mrac_step_function(model: VesselModel) -> ca.Function:
+def mrac_step_function(model: VesselModel, disturbance_frame: str = "body") -> ca.Function:
     """The MRAC law as one CasADi Function (derived from the model's regressor).
+
+    ``disturbance_frame`` (``MRACConfig.disturbance_frame``) is baked in when the Function is built, so
+    its inputs and outputs are the same for both frames: ``"body"`` is the thesis's Φ; with ``"ned"`` the
+    columns of w_1 … w_3 are the model's w columns times Rᵀ(Θ) (the force is an NED force; see the
+    module docstring).
 
     ``mrac_step(x[12], eta_d[6], eta_dot_d[6], eta_ddot_d[6], nu_d[6], theta_hat[nθ], underactuated,
     gains[24], gamma[nθ], dead_zone, sigma, theta_0[nθ], theta_min[nθ], theta_max[nθ], dt)
@@ -213,6 +236,10 @@ def mrac_step_function(model: VesselModel) -> ca.Function:
     a_surge = udot_d - K_d[0] * (nu[0] - nu_d[0])
     a_b = ca.vertcat(ca.if_else(under > 0.5, a_surge, a_b[0]), ca.if_else(under > 0.5, 0, a_b[1]), a_b[2:6])
     Phi = model.regressor(eta, nu, a_b)  # Φ(aᵇ, ν, η), thesis (3.4)
+    if disturbance_frame == "ned":
+        Phi = ca.mtimes(Phi, _ned_disturbance_map(model, eta[3:6]))
+    elif disturbance_frame != "body":
+        raise ValueError(f"disturbance_frame must be one of {_FRAMES}, got {disturbance_frame!r}")
     tau = ca.mtimes(Phi, th)  # thesis (3.1)
     s = e_dot + lam * e  # thesis (3.6)
     Jinv_s = model.J_inverse(eta[3:6]) @ s
@@ -229,6 +256,19 @@ def mrac_step_function(model: VesselModel) -> ca.Function:
          "dead_zone", "sigma", "theta_0", "theta_min", "theta_max", "dt"],
         ["tau", "theta_hat_next", "s", "adapting"],
     )
+
+
+def _ned_disturbance_map(model: VesselModel, Theta) -> ca.SX:
+    """∂θ_body/∂θ, nθ × nθ: the identity but for w, whose force part is an NED force f_n (w_b = Rᵀ(Θ) f_n).
+
+    Φ_ned = Φ · this matrix (chain rule): the w_1 … w_3 columns become Φ_w Rᵀ(Θ), R from the model.
+    """
+    nth = model.n_theta
+    w = [model.theta_index(n) for n in model.theta_groups()["w"]]
+    if len(w) != 6 or w != list(range(w[0], w[0] + 6)):
+        raise ValueError("the model's w group must be six consecutive θ entries")
+    block = ca.diagcat(model.R(Theta).T, ca.SX.eye(3))
+    return ca.diagcat(ca.SX.eye(w[0]), block, ca.SX.eye(nth - w[0] - 6))
 
 
 class MRAC:
@@ -294,7 +334,7 @@ class MRAC:
 
     @cached_property
     def _fn(self) -> ca.Function:  # built on first use: a cached compiled loop never needs the graph
-        return mrac_step_function(self.model)
+        return mrac_step_function(self.model, self.config.disturbance_frame)
 
     @property
     def function(self) -> ca.Function:

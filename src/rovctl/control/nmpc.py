@@ -44,8 +44,12 @@ dt, solved every sample from the measured state x̂:
   layout): the guidance is integral LOS, whose η_d[:2] is the vehicle's projection on the path and
   whose ν_d has no sway (``rovctl.guidance.los.IntegralLOSGuidance``); the weights on x, y and v are
   zero (a parameter of the QP), so the cross-track error is corrected by ILOS through ψ_d alone,
-  and the terminal P is the DARE of the system without x, y and with no weight on v. The target
-  keeps the guidance's attitude and d̂ is not used (ILOS's integral is the path's integral action).
+  and the terminal P is the DARE of the system without x, y and with no weight on v; the surge
+  weight is multiplied by :data:`UNDERACTUATED_SURGE_FACTOR` (the along-path speed's only anchor
+  once x, y have no weight). The target keeps the guidance's attitude, its pseudo-inverse gives Y no weight (ILOS's crab takes the sway
+  force), and d̂ is used in all six DOFs (:data:`UNDERACTUATED_DOFS`; docs/nmpc.md, §2).
+* Every model term of the target, the hover point and the DARE is at the prediction model's θ
+  (the controller's ``theta``), never the vessel file's nominal (docs/nmpc.md, §2).
 * P is the solution of the discrete algebraic Riccati equation of the model linearised at a hover
   point (``terminal = "dare"``; exact LQR tail for the linearised model) or a multiple of Q. The
   DARE is solved at the heading ψ_lin of the linearisation point and rotated to the reference
@@ -105,8 +109,8 @@ from ..vessel.params import TAU_NAMES
 from ..vessel.thrusters import force_bounds, thrust_configuration
 from ..vessel.model import wrap_angle
 
-__all__ = ["NMPC_SCHEMA", "NMPCConfig", "NMPCController", "dare_terminal_cost", "disturbance_step_function",
-           "linear_discretisation"]
+__all__ = ["NMPC_SCHEMA", "NMPCConfig", "NMPCController", "dare_terminal_cost", "input_weights",
+           "disturbance_step_function", "linear_discretisation"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -121,6 +125,14 @@ QP_SOLVERS = ("hpipm", "osqp", "qpoases", "qrqp")
 DOF_NAMES = ("X", "Y", "Z", "K", "M", "N")
 #: weights of the DOFs X, Y, Z, K, M, N in the least-squares thrust target u_r = T_W⁺ (τ_ff − d̂)
 _TARGET_WEIGHT = (1.0, 1.0, 1.0, 1e-3, 1e-3, 1.0)
+#: DOFs of d̂ that the prediction and the target use in underactuated mode (ILOS steers the rest)
+UNDERACTUATED_DOFS = DOF_NAMES
+#: whether the underactuated target tilts to the roll/pitch that balances its thrust
+UNDERACTUATED_TILT = False
+#: factor on the surge-velocity weight in underactuated mode (q_u = 100 → 2000 s²/m² with
+#: mpc/default.toml: the along-path speed's weight once x and y have none; first 300 s of the AUV
+#: survey with 0.3 m/s at 45°: cross-track RMS 0.074 m against 0.129 m with factor 1)
+UNDERACTUATED_SURGE_FACTOR = 20.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -408,6 +420,20 @@ class _Layout:
 
 
 
+def input_weights(config: "NMPCConfig", n_inputs: int) -> "NMPCConfig":
+    """``config`` with one effort and one rate weight per input (a single weight repeated ``n_inputs``
+    times); an :class:`InputError` naming the file when a list has another length. The scenario's
+    preflight calls it too, so a set-up that does not fit the vessel stops before any run starts."""
+    if len(config.r_effort) == 1 or len(config.r_rate) == 1:  # one weight for every thruster
+        config = config.replace(
+            r_effort=tuple(config.r_effort) * (n_inputs if len(config.r_effort) == 1 else 1),
+            r_rate=tuple(config.r_rate) * (n_inputs if len(config.r_rate) == 1 else 1))
+    if len(config.r_effort) != n_inputs or len(config.r_rate) != n_inputs:
+        raise InputError(f"effort and rate weights need {n_inputs} entries (one per thruster) or one for all, "
+                         f"got {len(config.r_effort)} and {len(config.r_rate)}", config.source, "weights")
+    return config
+
+
 class NMPCController:
     """Nonlinear MPC on the thruster forces, derived from a :class:`~rovctl.vessel.model.VesselModel`.
 
@@ -466,12 +492,7 @@ class NMPCController:
             self.T = thrust_configuration(p)
         nu = self.T.shape[1]
         self.nu = nu
-        if len(config.r_effort) == 1 or len(config.r_rate) == 1:  # one weight for every thruster
-            config = self.config = config.replace(
-                r_effort=tuple(config.r_effort) * (nu if len(config.r_effort) == 1 else 1),
-                r_rate=tuple(config.r_rate) * (nu if len(config.r_rate) == 1 else 1))
-        if len(config.r_effort) != nu or len(config.r_rate) != nu:
-            raise InputError(f"effort and rate weights need {nu} entries (one per thruster)", config.source)
+        config = self.config = input_weights(config, nu)
         self.theta = None if theta is None else np.asarray(theta, float).ravel()
         if self.theta is not None and self.theta.size != model.n_theta:
             raise InputError(f"theta must have {model.n_theta} entries, got {self.theta.size}", key="theta")
@@ -548,15 +569,7 @@ class NMPCController:
         self._failed = tuple(self.model.params.thruster(n).name for n in names)
         healthy = np.array([n not in self._failed for n in self.thruster_names])
         self._healthy = healthy
-        Tpinv = np.zeros((self.nu, 6))
-        if healthy.any():
-            # weighted least squares (T_W⁺ = (W T)⁺ W): the force balance of X, Y, Z and N is met
-            # first; roll and pitch, passively stable against their restoring moments, take the rest
-            # (with the unweighted T⁺ the rows K, M of an unreachable τ pulled the target off the
-            # steady state of X, Y, Z, N and left an offset under a constant disturbance)
-            W = np.diag(_TARGET_WEIGHT)
-            Tpinv[healthy] = np.linalg.pinv(W @ self.T[:, healthy]) @ W
-        self._Tpinv = Tpinv
+        self._Tpinv = self._target_pinv()
         if hasattr(self, "u_prev"):
             # a failed thruster gives no force from now on, whatever it gave before
             self.u_prev = np.clip(self.u_prev, self.u_min, self.u_max)
@@ -574,6 +587,27 @@ class NMPCController:
         if flag != self.underactuated and self._w is not None:
             self._reinitialise = True
         self.underactuated = flag
+        self._Tpinv = self._target_pinv()
+
+    def _target_pinv(self) -> np.ndarray:
+        """T_W⁺ = (W T)⁺ W over the healthy thrusters, (m, 6): the thrust target's weighted least squares.
+
+        The force balance of X, Y, Z and N is met first; roll and pitch, passively stable against
+        their restoring moments, take the rest (with the unweighted T⁺ the rows K, M of an
+        unreachable τ pulled the target off the steady state of X, Y, Z, N and left an offset under
+        a constant disturbance). Underactuated, Y gets no weight either: the sway force is ILOS's
+        (it crabs), and Minerva's port/starboard toe angle (±10°) would otherwise turn the current's
+        ≈ 60 N sway demand into a ≈ 23 N·m yaw moment in the target, against the heading reference.
+        """
+        Tpinv = np.zeros((self.nu, 6))
+        healthy = self._healthy
+        if healthy.any():
+            w = np.array(_TARGET_WEIGHT)
+            if getattr(self, "underactuated", False):
+                w[1] = 0.0
+            W = np.diag(w)
+            Tpinv[healthy] = np.linalg.pinv(W @ self.T[:, healthy]) @ W
+        return Tpinv
 
     def set_disturbance(self, d) -> None:
         """Use ``d`` (6,) N, N·m — a body-frame force, e.g. the EKF's bias ``bias_tau`` — as the
@@ -681,15 +715,27 @@ class NMPCController:
         u = ca.SX.sym("u", self.nu)
         d = ca.SX.sym("d", 6)
         tau = ca.mtimes(ca.DM(self.T), u)
-        theta = ca.DM(self.model.theta_nominal if self.theta is None else self.theta)
-        xdot = self.model.dynamics_env(x, tau, theta, ca.DM.zeros(3), d)
+        xdot = self.model.dynamics_env(x, tau, self._theta_dm(), ca.DM.zeros(3), d)
         return ca.Function("nmpc_f", [x, u, d], [xdot], ["x", "u", "d"], ["xdot"])
+
+    def _theta_dm(self) -> ca.DM:
+        """θ of the prediction model: the controller's ``theta`` or the model's nominal."""
+        return ca.DM(self.model.theta_nominal if self.theta is None else self.theta)
+
+    def _inverse_dynamics(self, eta, nu):
+        """τ_ff(η, ν) = the force that holds ν at η (ν̇ = 0) in the *prediction* model (its θ).
+
+        (``model.inverse_dynamics`` is at the vessel file's nominal θ: with a scenario's
+        ``[controller.theta]`` that differs — e.g. the survey's K_cd = 0 against the file's
+        −10 N/m cable anti-spring — the target asked for a phantom force growing with position,
+        ≈ 300 N at 30 m depth, which the AUV layout's NMPC answered by slowing down; issue #11.)"""
+        return self.model.inverse_dynamics_theta(eta, nu, ca.DM.zeros(6), self._theta_dm())
 
     def _hover_point(self, psi: float = 0.0):
         """Hover at the origin with heading ψ and the least-squares thrust that holds it."""
         x = np.zeros(12)
         x[5] = psi
-        tau = self.model.equilibrium_force(x[:6])
+        tau = np.array(self._inverse_dynamics(x[:6], np.zeros(6))).ravel()
         u = np.linalg.lstsq(self.T, tau, rcond=None)[0]
         return x, u
 
@@ -703,8 +749,12 @@ class NMPCController:
             return float(cfg.terminal) * Q, 0.0
         x_lin, u_lin = linearization if linearization is not None else self._hover_point()
         x_lin = np.asarray(x_lin, float)
-        A, B = self.model.linearize(x_lin, self.T @ np.asarray(u_lin, float))
-        Phi, Gamma = linear_discretisation(A, B @ self.T, cfg.dt)
+        # Jacobians of the prediction model itself (its θ, d̂ = 0), so the tail matches the horizon
+        xs, us = ca.SX.sym("x", 12), ca.SX.sym("u", self.nu)
+        fx = self._f(xs, us, ca.DM.zeros(6))
+        AB = ca.Function("nmpc_AB", [xs, us], [ca.jacobian(fx, xs), ca.jacobian(fx, us)])
+        A, BT = (np.array(M) for M in AB(x_lin, np.asarray(u_lin, float)))
+        Phi, Gamma = linear_discretisation(A, BT, cfg.dt)
         R = self._R if np.all(np.diag(self._R) > 0) else self._R + 1e-9 * np.eye(self.nu)
         keep = np.arange(2, 12) if underactuated else np.arange(12)
         Pk, _ = dare_terminal_cost(Phi[np.ix_(keep, keep)], Gamma[keep], Q[np.ix_(keep, keep)], R)
@@ -714,10 +764,13 @@ class NMPCController:
 
     @staticmethod
     def _weight_mask(underactuated) -> np.ndarray:
-        """(12,) factors on the state weights: 0 on x, y, v when underactuated (ILOS steers them)."""
+        """(12,) factors on the state weights: 0 on x, y, v when underactuated (ILOS steers them),
+        and :data:`UNDERACTUATED_SURGE_FACTOR` on u: without the x, y weights nothing else holds the
+        along-path speed against the effort term (docs/nmpc.md, §2)."""
         m = np.ones(12)
         if underactuated:
             m[[0, 1, 7]] = 0.0
+            m[6] = UNDERACTUATED_SURGE_FACTOR
         return m
 
     def _build_problem(self) -> None:
@@ -816,10 +869,13 @@ class NMPCController:
         return J
 
     def _d_used(self, p):
-        """d̂ as the prediction and the target use it: zero in underactuated mode, where ILOS's integral
-        is the path's integral action and d̂ (which learns a sway force no thruster can hold) made the
-        vehicle leave the path (docs/nmpc.md, §2)."""
-        return p[self._pslices["d"]] * (1 - p[self._pslices["underactuated"]])
+        """d̂ as the prediction and the target use it: in underactuated mode only the DOFs of
+        :data:`UNDERACTUATED_DOFS` (all six by default: the prediction then reproduces the measured
+        step; with X, Z only the first 300 s of the AUV survey had 0.23 m cross-track RMS against
+        0.13 m, docs/nmpc.md, §2)."""
+        under = p[self._pslices["underactuated"]]
+        keep = ca.DM([1.0 if n in UNDERACTUATED_DOFS else 0.0 for n in DOF_NAMES])
+        return p[self._pslices["d"]] * (1 - under + under * keep)
 
     def _steady_target(self, eta_r, nu_d, d, ang_hat, Tpinv, umin, umax, under=0):
         """The steady-state target (η_s, ν_s, u_r) of one stage (Muske & Badgwell 2002; Pannocchia &
@@ -839,27 +895,28 @@ class NMPCController:
         at every steady state, an offset under any constant disturbance. Where the thrusters can
         hold the guidance's attitude (generalised actuation), r = 0 there and a_s is that attitude.
         """
-        zero6 = ca.DM.zeros(6, 1)
         ang = ca.SX.sym("ang", 2)
 
         def eta_at(a):
             return ca.vertcat(eta_r[0:3], a, eta_r[5])
 
-        tau0 = self.model.inverse_dynamics(eta_r, nu_d, zero6)
+        tau0 = self._inverse_dynamics(eta_r, nu_d)
         u0 = ca.mtimes(Tpinv, tau0 - d)
-        r = (ca.mtimes(ca.DM(self.T), u0) + d - self.model.inverse_dynamics(eta_at(ang), nu_d, zero6))[3:5]
+        r = (ca.mtimes(ca.DM(self.T), u0) + d - self._inverse_dynamics(eta_at(ang), nu_d))[3:5]
         r_hat = ca.substitute(r, ang, ang_hat)
         J_hat = ca.substitute(ca.jacobian(r, ang), ang, ang_hat)
         a_s = ang_hat - ca.solve(J_hat, r_hat)
-        # underactuated (AUV layout): the guidance's attitude. With the tilt target the vehicle
-        # flew backwards off the path (issue #11 run, cause not yet found); see docs/nmpc.md
-        a_s = (1 - under) * a_s + under * eta_r[3:5]
+        if not UNDERACTUATED_TILT:
+            # underactuated: the guidance's attitude (with the tilt target the AUV survey's first
+            # 300 s had 0.65 m cross-track RMS against 0.07 m, measured before the θ fix of
+            # _inverse_dynamics and not re-measured since; docs/nmpc.md, §2)
+            a_s = (1 - under) * a_s + under * eta_r[3:5]
         eta_s = eta_at(a_s)
         # ν_d is the body velocity at the guidance's attitude Θ_r; at the tilted Θ_s the same NED
         # velocity is J(Θ_s)⁻¹ J(Θ_r) ν_d. (Not J(Θ_s)⁻¹ η̇_d: ILOS's η̇_d runs along the path while
         # its ν_d is the surge along the heading — the vehicle flew backwards with that target.)
         nu_s = ca.mtimes([self.model.J_inverse(eta_s[3:6]), self.model.J(eta_r[3:6]), nu_d])
-        tau_s = self.model.inverse_dynamics(eta_s, nu_s, zero6)
+        tau_s = self._inverse_dynamics(eta_s, nu_s)
         u_r = ca.fmin(ca.fmax(ca.mtimes(Tpinv, tau_s - d), umin), umax)
         return eta_s, nu_s, u_r
 

@@ -24,11 +24,11 @@ import numpy as np
 
 from ..io import write_text
 from ..vessel.codegen import cached_native
-from ..vessel.model import VesselModel
-from ..control.mrac import MRAC, mrac_step_function
+from ..control.mrac import MRAC
 from .supervisor import CONDITIONS
 
-__all__ = ["family", "eligible", "ChunkedLoop", "thesis_step_function", "ThesisLoop", "SurveyLoop"]
+__all__ = ["family", "eligible", "SURVEY_VALUE_FIELDS", "warm_key", "ChunkedLoop", "thesis_step_function", "ThesisLoop",
+           "SurveyLoop"]
 
 
 def family(s) -> tuple[str | None, str]:
@@ -43,6 +43,9 @@ def family(s) -> tuple[str | None, str]:
          f"the {s.controller_type} controller's step Function is not composed into the compiled loop yet"),
         (s.state_source == "true", "the controller uses measurements or the observer (Python in the loop)"),
         (s.plant.umbilical != "moordyn", "the MoorDyn tether runs in Python"),
+        (s.tether_force is None,
+         "the applied tether force is coupled at every plant substep (Python engine)"),
+        (s.feed_forward == "none", "the tether feed-forward reads the load cell in Python"),
         (s.excitation is None, "excitation manoeuvres run in Python"),
         (s.guidance is not None, "no guidance"),
     ]
@@ -77,7 +80,7 @@ def eligible(s) -> tuple[bool, str]:
     return name is not None, why
 
 
-def thesis_step_function(guidance_fn: ca.Function, model_ctrl: VesselModel, plant_fn: ca.Function,
+def thesis_step_function(guidance_fn: ca.Function, mrac_fn: ca.Function, plant_fn: ca.Function,
                           waypoint_reached: int) -> ca.Function:
     """One controller period of the thesis-simulation family (waypoints, MRAC on the true state, τ limits).
 
@@ -85,9 +88,10 @@ def thesis_step_function(guidance_fn: ca.Function, model_ctrl: VesselModel, plan
     theta_min[nθ], theta_max[nθ], dt, tau_max[6]) -> (z_next, row)`` with z = (plant state x (12,),
     guidance state (ng,), θ̂ (nθ,)) and ``u`` an unused (1,) input (no draws in this family). The order is
     the Python engine's: guidance on the state, MRAC, τ clipped per DOF, the plant over the period. ``row``
-    = (x, η_d, ν_d, τ applied, θ̂ used, waypoint, τ commanded, done, waypoints reached).
+    = (x, η_d, ν_d, τ applied, θ̂ used, waypoint, τ commanded, done, waypoints reached). ``mrac_fn`` is the
+    controller's own law (:attr:`rovctl.control.mrac.MRAC.function`, its options built in), never rebuilt here.
     """
-    nth = model_ctrl.n_theta
+    nth = mrac_fn.size1_in(5)  # θ̂
     ng = guidance_fn.nnz_in(0)
     z = ca.MX.sym("z", 12 + ng + nth)
     u = ca.MX.sym("u", 1)
@@ -98,7 +102,7 @@ def thesis_step_function(guidance_fn: ca.Function, model_ctrl: VesselModel, plan
     x, g, th = z[0:12], z[12:12 + ng], z[12 + ng:]
     g_next, ref = guidance_fn(g, x[0:6], x[6:12], 0, 0)
     eta_d, eta_dot_d, eta_ddot_d, nu_d = ref[0:6], ref[6:12], ref[12:18], ref[18:24]
-    tau, th_next, _, _ = mrac_step_function(model_ctrl)(x, eta_d, eta_dot_d, eta_ddot_d, nu_d, th, 0, *consts)
+    tau, th_next, _, _ = mrac_fn(x, eta_d, eta_dot_d, eta_ddot_d, nu_d, th, 0, *consts)
     tau_applied = ca.fmin(ca.fmax(tau, -tau_max), tau_max)
     x_next = plant_fn(x, tau_applied, th_true, ca.DM.zeros(3), ca.DM.zeros(6))
     row = ca.vertcat(x, eta_d, nu_d, tau_applied, th, ref[24], tau, ref[27], g_next[waypoint_reached])
@@ -140,7 +144,7 @@ class ThesisLoop:
         if self.loop is None:
             gfn = guidance.prepare(dt)
             # every part is SX: one SX step, as one straight-line C function (no calls between the laws)
-            step = thesis_step_function(gfn, mrac.model, plant.function, WAYPOINT_STATE.index("reached")).expand()
+            step = thesis_step_function(gfn, mrac.function, plant.function, WAYPOINT_STATE.index("reached")).expand()
             self.loop = ChunkedLoop(self.NAME, step, constants, chunk)
             if path is not None:
                 write_text(path, json.dumps(self.loop.record()))
@@ -185,14 +189,44 @@ class _Layout:
         return out
 
 
-def warm_key(s, kind: str, chunk: int) -> str:
-    """The key of a scenario's compiled loop by what it was built from: rovctl's source, the CasADi and
-    numpy versions, the resolved scenario and the bytes of every file it read.
+#: Scenario fields that reach the survey loop's step only as *values* — its inputs and constants (the
+#: plant's θ, the current's samples, the sonar's draws, the seabed's depths drawn from the seed), never
+#: its graph. :func:`warm_key` leaves them out for the survey family, so a
+#: campaign's sample that changes only these (the robustness dimensions) loads the compiled library
+#: without building the step. ``tests/test_engines.py`` varies each one and checks that the step's own
+#: serialised digest does not change — a field listed here wrongly fails that test, not a run.
+SURVEY_VALUE_FIELDS = (
+    ("scenario", "name"), ("scenario", "description"), ("scenario", "seed"),
+    ("plant", "parameter_error"), ("plant", "theta"),
+    ("current",),
+    ("sensors", "sonar", "dropout_probability"),
+)
 
-    The step is a deterministic function of these (everything drawn from the seed enters as inputs, but
-    the seed is in the scenario too, so the key never assumes which fields are inputs): the same scenario
-    run again finds its library without building the step's graph. A changed scenario (a campaign's
-    sample) misses and builds, then finds the library by the digest of the step itself.
+
+def _without(d: dict, fields) -> dict:
+    """A copy of the nested dict ``d`` without the entries at the key paths ``fields``."""
+    import copy
+
+    out = copy.deepcopy(d)
+    for path in fields:
+        node = out
+        for k in path[:-1]:
+            node = node.get(k) if isinstance(node, dict) else None
+            if node is None:
+                break
+        if isinstance(node, dict):
+            node.pop(path[-1], None)
+    return out
+
+
+def warm_key(s, kind: str, chunk: int) -> str:
+    """The key of a scenario's compiled loop by what its graph is built from: rovctl's source, the CasADi
+    and numpy versions, the resolved scenario (less, for the survey family, :data:`SURVEY_VALUE_FIELDS`,
+    which enter the step as values) and the bytes of every file it read.
+
+    The same scenario run again — or a campaign sample differing only in value fields — finds its
+    library without building the step's graph; a structurally changed scenario misses and builds, then
+    finds the library by the digest of the step itself.
     """
     import hashlib
     import json
@@ -201,9 +235,12 @@ def warm_key(s, kind: str, chunk: int) -> str:
     from ..vessel.codegen import _source_digest
     from .scenario import scenario_to_dict
 
+    d = scenario_to_dict(s)
+    if kind == "survey":
+        d = _without(d, SURVEY_VALUE_FIELDS)
     h = hashlib.sha256()
     h.update(json.dumps({"kind": kind, "chunk": int(chunk), "source": _source_digest(), "numpy": np.__version__,
-                         "scenario": scenario_to_dict(s)}, sort_keys=True, default=str).encode())
+                         "scenario": d}, sort_keys=True, default=str).encode())
     for f in s.input_files:
         h.update(str(f).encode())
         h.update(Path(f).read_bytes())
@@ -264,9 +301,15 @@ class SurveyLoop:
 
     def _build(self, L, chunk: int, constants) -> None:
         """Compose the laws' Functions into the period step and compile (or fetch) its chunk."""
+        step = self.compose(L)
+        self.loop = ChunkedLoop(self.NAME, step, constants, chunk, shared=True)
+
+    def compose(self, L) -> ca.Function:
+        """The period step ``survey_step(z, u, theta_true, gains, …, seabed) -> (z_next, row)`` of the
+        runtime objects ``L``, its layouts in ``Z``, ``U`` and ``R`` (nothing compiled)."""
         s, dt = L.s, L.dt
         mrac, act, bottom, sup = L.controller, L.act, L.bottom, L.supervisor
-        n, nb = self.n_thr, self.n_beam
+        n, nb = len(act.chain.names), bottom.sonar.n
         gfn = L.guidance.prepare(dt)
         ifn = L.ilos.prepare(dt) if L.ilos is not None else None
         bottom.prepare(L.seabed, dt)
@@ -345,7 +388,7 @@ class SurveyLoop:
 
         # 4. MRAC, allocation and thrusters
         eta_d, eta_dot_d, eta_ddot_d, nu_d = ref[0:6], ref[6:12], ref[12:18], ref[18:24]
-        tau, th_next, _, _ = mrac_step_function(mrac.model)(x_ctrl, eta_d, eta_dot_d, eta_ddot_d, nu_d, Zs["th"],
+        tau, th_next, _, _ = mrac.function(x_ctrl, eta_d, eta_dot_d, eta_ddot_d, nu_d, Zs["th"],
                                                             Us["under"], *mc)
         a_next, tau_applied, u_thr, rpm = afn(Zs["a"], tau, Us["failed"], Us["command"])
         tau_cmd = ca.if_else(Us["command"] > 0.5, tau, Zs["tau_cmd"])
@@ -379,10 +422,9 @@ class SurveyLoop:
             row_parts.append(expr)
         self.R = R
         z_next = ca.vertcat(x_next, g_next, gi_next, th_next, b_next, a_next, vc_next, sv_next, ffs, tau_cmd)
-        step = ca.Function("survey_step", [z, u, th_true, *mc, values], [z_next, ca.vertcat(*row_parts)],
+        return ca.Function("survey_step", [z, u, th_true, *mc, values], [z_next, ca.vertcat(*row_parts)],
                            ["z", "u", "theta_true", "gains", "gamma", "dead_zone", "sigma", "theta_0", "theta_min",
                             "theta_max", "dt", "seabed"], ["z_next", "row"])
-        self.loop = ChunkedLoop(self.NAME, step, constants, chunk, shared=True)
 
     def run_chunk(self, u) -> np.ndarray:
         """Advance ``chunk`` samples with their inputs ``u`` (nu × chunk); return their rows (chunk × nr)."""

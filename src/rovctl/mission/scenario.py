@@ -150,6 +150,11 @@ _SONAR_SENSOR = Schema("sensors.sonar", {
                                   attr="sonar_dropout_probability"),
 }, doc="sonar measurements")
 
+_LOAD_CELL_SENSOR = Schema("sensors.load_cell", {
+    "noise_std": number(0.0, "noise of the tether load cell per body axis (controller.feed_forward = \"tether\")",
+                        unit="N", ge=0.0, attr="load_cell_noise_std"),
+}, doc="the tether load cell at the attachment point")
+
 SENSORS = Schema("sensors", {
     "measured": list_of(choice(STATE_NAMES), list(STATE_NAMES), "measured state names", convert=tuple),
     "noise_std": mapping(number(ge=0.0), doc="standard deviation per state name (m, rad, m/s, rad/s)",
@@ -162,6 +167,7 @@ SENSORS = Schema("sensors", {
     "outlier_probability": number(0.0, "chance per sample of a position outlier", ge=0.0, le=1.0),
     "outlier_size": number(10.0, "size of an outlier", unit="m", ge=0.0),
     "sonar": table(_SONAR_SENSOR, flatten=True),
+    "load_cell": table(_LOAD_CELL_SENSOR, flatten=True),
 }, doc="navigation and sonar measurements")
 
 _FAILED_THRUSTER = Schema("faults.failed_thrusters", {
@@ -185,6 +191,8 @@ CONTROLLER = Schema("controller", {
     "mrac": Field("any", None, "the MRAC (see [controller.mrac])"),
     "nmpc": Field("any", None, "the NMPC (see [controller.nmpc])"),
     "pid": Field("any", None, "the fixed-gain baseline (see [controller.pid])"),
+    "feed_forward": choice(("none", "tether"), "none",
+                           "tether: add −[f̃; r_att × f̃] of the load cell's tether force f̃ to the command"),
 }, doc="the controller")
 
 NMPC_REF = Schema("controller.nmpc", {
@@ -197,7 +205,7 @@ BOTTOM_FOLLOWING = Schema("bottom_following", {
 }, doc="altitude keeping from the sonar")
 
 _OTHER_TABLES = ("allocation", "guidance", "excitation", "survey", "seabed", "observer", "current", "umbilical",
-                 "supervisor")
+                 "supervisor", "tether_force")
 """Top-level tables owned and checked by other modules."""
 
 TOP = Schema("", {
@@ -233,10 +241,11 @@ def documented_schemas() -> tuple:
     from .supervisor import SUPERVISOR
     from .survey import SURVEY
     from ..world.umbilical import UMBILICAL
+    from ..world.tether_force import TETHER_FORCE
 
     return SCENARIO_SCHEMAS + (SUPERVISOR, MRAC_SCHEMA, PID_SCHEMA, ALLOCATION, GUIDANCE, EXCITATION, SURVEY,
-                               *SEABED_SCHEMAS.values(), OBSERVER, CURRENT, UMBILICAL, NMPC_SCHEMA, VESSEL,
-                               CAMPAIGN_TABLE, SUMMARY_TABLE)
+                               *SEABED_SCHEMAS.values(), OBSERVER, CURRENT, UMBILICAL, TETHER_FORCE, NMPC_SCHEMA,
+                               VESSEL, CAMPAIGN_TABLE, SUMMARY_TABLE)
 
 
 def schema_markdown() -> str:
@@ -259,9 +268,11 @@ def scenario_field(keys) -> Field:
     Used by campaigns to check a dimension's values against the key they set.
     """
     from ..world.environment import CURRENT
+    from ..world.umbilical import UMBILICAL
 
     tables = {s.key: s for s in SCENARIO_SCHEMAS}
     tables["current"] = CURRENT
+    tables["umbilical"] = UMBILICAL
     schema, f = tables.get(keys[0]), None
     for k in keys[1:]:
         if schema is None or k not in schema.fields:
@@ -345,6 +356,8 @@ class SensorConfig:
         Sonar range noise, m.
     sonar_dropout_probability : float
         Chance per sample that a beam returns nothing.
+    load_cell_noise_std : float
+        Noise of the tether load cell per body axis, N (read by ``controller.feed_forward = "tether"``).
     """
 
     measured: tuple = STATE_NAMES
@@ -357,6 +370,7 @@ class SensorConfig:
     sonar_dt: float | None = None
     sonar_noise_std: float = 0.0
     sonar_dropout_probability: float = 0.0
+    load_cell_noise_std: float = 0.0
 
     @classmethod
     def from_dict(cls, d, source="<dict>") -> "SensorConfig":
@@ -449,6 +463,9 @@ class Scenario:
     the order read: the scenario and its ``extends`` chain, the vessel file and its chain, a plant
     vessel file and its chain, the NMPC set-up, a seabed grid file, a θ̂ init file.
     ``scenario_files`` is its first part: the scenario and its ``extends`` chain.
+    ``tether_force`` is the ``[tether_force]`` table (an applied pull at the attachment point,
+    :class:`rovctl.world.tether_force.TetherForceConfig`) or None; ``feed_forward`` is
+    ``controller.feed_forward`` (``"tether"``: the load cell's measured tether wrench is cancelled).
     """
 
     name: str
@@ -486,6 +503,8 @@ class Scenario:
     controller_theta: dict = field(default_factory=dict)
     excitation: Any = None
     pid: Any = None
+    tether_force: Any = None
+    feed_forward: str = "none"
     origin: np.ndarray = field(default_factory=lambda: np.zeros(2))
     raw: dict = field(default_factory=dict)
     input_files: tuple = ()
@@ -687,6 +706,18 @@ def load_scenario(path, overrides: Mapping | None = None, _raw: Mapping | None =
         from ..world.umbilical import UmbilicalConfig
 
         umbilical = UmbilicalConfig.from_dict(top.raw("umbilical", {}), src)
+    tether_force = None
+    if top.has("tether_force"):
+        from ..world.tether_force import TetherForceConfig
+
+        if plant.umbilical != "none":
+            raise InputError(f"an applied [tether_force] is the tether: set plant.umbilical = \"none\" (it is "
+                             f"{plant.umbilical!r}, which would pull as well)", src, "plant.umbilical")
+        tether_force = TetherForceConfig.from_dict(top.raw("tether_force"), src)
+    feed_forward = ctl["feed_forward"]
+    if feed_forward == "tether" and tether_force is None and plant.umbilical != "moordyn":
+        raise InputError("a tether feed-forward needs a tether with a load cell: a [tether_force] table or "
+                         "plant.umbilical = \"moordyn\"", src, "controller.feed_forward")
     from .supervisor import SupervisorConfig
 
     supervisor = SupervisorConfig.from_dict(top.raw("supervisor", {}), src)
@@ -728,6 +759,8 @@ def load_scenario(path, overrides: Mapping | None = None, _raw: Mapping | None =
         theta_hat_init_path=theta_path,
         controller_theta=controller_theta,
         excitation=excitation,
+        tether_force=tether_force,
+        feed_forward=feed_forward,
         origin=origin,
         raw=raw,
         input_files=_input_files(scenario_files, params, plant_params, nmpc_cfg, seabed, theta_path),
@@ -775,7 +808,7 @@ def scenario_to_dict(s: Scenario) -> dict:
         "initial": INITIAL.dump({"eta": s.eta0 + np.r_[s.origin, 0, 0, 0, 0], "nu": s.nu0}),
         "plant": s.plant.to_dict(),
         "controller": CONTROLLER.dump({"type": s.controller_type, "state": s.state_source,
-                                       "theta": s.controller_theta}),
+                                       "theta": s.controller_theta, "feed_forward": s.feed_forward}),
         "allocation": _plain(s.allocation),
         "guidance": _plain(s.guidance),
         "sensors": s.sensors.to_dict(),
@@ -793,7 +826,7 @@ def scenario_to_dict(s: Scenario) -> dict:
         out["controller"]["nmpc"] = {**NMPC_REF.dump({"config": s.nmpc.source}), **_plain(s.nmpc)}
     if s.guidance is None:
         del out["guidance"]
-    for key in ("survey", "seabed", "observer", "current", "umbilical", "excitation"):
+    for key in ("survey", "seabed", "observer", "current", "umbilical", "excitation", "tether_force"):
         v = getattr(s, key)
         if v is not None:
             out[key] = _plain(v)

@@ -110,10 +110,14 @@ def _pid(s: Scenario, ctrl_model: VesselModel, native: bool, failed0, generalise
 def preflight(s: Scenario) -> list[str]:
     """Check a scenario against its world before anything is computed.
 
-    Raises :class:`InputError` (key ``initial.eta``) for a survey that starts at or below the true
-    seabed, or off the seabed map; returns one-line warnings for a run whose truth will be partly
+    Raises :class:`InputError` for an NMPC set-up whose weights do not fit the vessel's thrusters, and
+    (key ``initial.eta``) for a survey that starts at or below the true seabed, or off the seabed map; returns one-line warnings for a run whose truth will be partly
     unknown (a gridded seabed that does not cover the planned path).
     """
+    if s.controller_type == "nmpc" and s.plant.actuation != "generalised":
+        from ..control.nmpc import input_weights
+
+        input_weights(s.nmpc, len(s.params.thruster_names))  # the set-up's weights fit the vessel's thrusters
     if not s.is_survey:
         return []
     lines = s.survey.lines(s.params.camera)
@@ -532,6 +536,7 @@ class _Loop:
     thrust_every: Any
     current: Any
     tether: Any
+    feed_forward: Any = None  # the load cell's tether feed-forward (controller.feed_forward = "tether")
 
 
 def _assemble(s: Scenario, native: bool) -> _Loop:
@@ -589,11 +594,22 @@ def _assemble(s: Scenario, native: bool) -> _Loop:
     if s.plant.umbilical == "moordyn":
         from ..world.umbilical import MoorDynUmbilical
 
-        # The tether's floor is the [umbilical] table's water_depth (default 1000 m), not the survey's
-        # seabed: a 150 m line lying on a 30 m seabed needs a far smaller MoorDyn step for the contact
-        # to stay stable (it diverged at 1e-3 s); see docs/umbilical.md.
+        # The tether's floor is the [umbilical] table's flat water_depth (a campaign sets it to the survey
+        # seabed's deepest point); its contact stiffness and damping are derived from the line and MoorDyn's
+        # step so that a line lying on it is stable (docs/umbilical.md, "Seabed contact").
         tether = MoorDynUmbilical(s.umbilical, s.eta0, current=None if current is None else current.velocity)
-    return _Loop(s=s, dt=dt, rng_sensor=rng_sensor, ctrl_model=ctrl_model, plant_model=plant_model, theta_true=theta_true, plant=plant, sensors=sensors, nav=nav, chain=chain, generalised=generalised, lines=lines, bottom=bottom, guidance=guidance, ilos=ilos, seabed=seabed, failed0=failed0, allocator=allocator, controller=controller, act=act, supervisor=supervisor, pending_faults=pending_faults, thrust_every=thrust_every, current=current, tether=tether)
+    elif s.tether_force is not None:
+        from ..world.tether_force import AppliedTetherForce
+
+        # an applied pull at the attachment point, coupled every plant substep as MoorDyn is (Python engine)
+        tether = AppliedTetherForce(s.tether_force, s.eta0)
+    feed_forward = None
+    if s.feed_forward == "tether":
+        from ..world.tether_force import TetherFeedForward, load_cell_rng
+
+        feed_forward = TetherFeedForward(tether.attachment if s.tether_force is not None else s.umbilical.attachment,
+                                         s.sensors.load_cell_noise_std, load_cell_rng(s.seed))
+    return _Loop(s=s, dt=dt, rng_sensor=rng_sensor, ctrl_model=ctrl_model, plant_model=plant_model, theta_true=theta_true, plant=plant, sensors=sensors, nav=nav, chain=chain, generalised=generalised, lines=lines, bottom=bottom, guidance=guidance, ilos=ilos, seabed=seabed, failed0=failed0, allocator=allocator, controller=controller, act=act, supervisor=supervisor, pending_faults=pending_faults, thrust_every=thrust_every, current=current, tether=tether, feed_forward=feed_forward)
 
 
 def _run_python(s: Scenario, progress: bool, native: bool) -> RunResult:
@@ -677,7 +693,11 @@ def _run_python(s: Scenario, progress: bool, native: bool) -> RunResult:
                     controller.set_disturbance(nav.observer.bias_tau)
                 out = controller.step(t, x_ctrl, ref)
             if k % thrust_every == 0:
-                act.command(out)
+                if L.feed_forward is None:
+                    act.command(out)
+                else:  # the load cell's reading of the tether's pull, cancelled (τ, or T_W⁺τ for thrust)
+                    act.command(L.feed_forward.command(out, tether.tau_ext, "tau" if act.generalised else act.outputs,
+                                                       act.chain.T, act.chain.failed))
             t_compute = time.perf_counter() - tc0
             tau_applied = act.step(dt)
             info = getattr(controller, "info", {})

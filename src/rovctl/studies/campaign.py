@@ -64,6 +64,9 @@ dimension                         override key                           meaning
                                                                          (the scenario's own)
 ``lateral_failure_time``          (with ``lateral_failure``)             s (default 300)
 ``controller``                    ``controller.type``                    "mrac", "nmpc" or "pid"
+``umbilical``                     ``plant.umbilical``                    "none" or "moordyn" (the
+                                                                         tether on the truth plant)
+``tether_length``                 ``umbilical.length``                   unstretched tether, m
 ================================  =====================================  ==========================
 
 ``[fixed]`` holds further overrides (any scenario key, e.g. ``plant = { umbilical = "moordyn" }``),
@@ -177,6 +180,8 @@ DIMENSIONS: dict[str, tuple[tuple[str, ...], type]] = {
     "lateral_failure": (("faults", "lateral_failure_time"), bool),
     "lateral_failure_time": (("faults", "lateral_failure_time"), float),
     "controller": (("controller", "type"), str),
+    "umbilical": (("plant", "umbilical"), str),
+    "tether_length": (("umbilical", "length"), float),
 }
 _DEFAULT_FAILURE_TIME = 300.0
 #: how long to try to reach a --scheduler before giving up

@@ -17,12 +17,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 from ..config import REQUIRED, Schema, integer, number, vector
 from ..guidance import Reference
 
-__all__ = ["EXCITATION", "ExcitationConfig", "ExcitationReference"]
+__all__ = ["EXCITATION", "ExcitationConfig", "ExcitationReference", "multisine_function"]
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,29 @@ EXCITATION = Schema("excitation", {
 """The ``[excitation]`` table, declared once."""
 
 
+def multisine_function(n_freq: int) -> ca.Function:
+    """The manoeuvre's law, once: ``multisine(t, A[6 x nf], phi[6 x nf], omega[nf], eta0[6], ramp) ->
+    (eta_d, eta_dot_d, eta_ddot_d)``.
+
+    η_d = η₀ + r(t)·Σ_k A_k sin(ω_k t + φ_k), r the raised cosine 0.5 − 0.5 cos(πt/T) for t < T (else 1),
+    with η̇_d and η̈_d its exact time derivatives (``ca.jacobian`` in t). :class:`ExcitationReference` steps
+    it; :mod:`rovctl.studies.excitation_design` composes it with the model's inverse dynamics.
+    """
+    t = ca.SX.sym("t")
+    A = ca.SX.sym("A", 6, n_freq)
+    phi = ca.SX.sym("phi", 6, n_freq)
+    w = ca.SX.sym("omega", n_freq)
+    eta0 = ca.SX.sym("eta0", 6)
+    T = ca.SX.sym("ramp")
+    s = ca.sum2(A * ca.sin(ca.repmat(w.T, 6, 1) * t + phi))
+    r = ca.if_else(t < T, 0.5 - 0.5 * ca.cos(ca.pi * t / ca.fmax(T, 1e-9)), 1.0)
+    eta = eta0 + r * s
+    eta_dot = ca.jacobian(eta, t)
+    eta_ddot = ca.jacobian(eta_dot, t)
+    return ca.Function("multisine", [t, A, phi, w, eta0, T], [eta, eta_dot, eta_ddot],
+                       ["t", "A", "phi", "omega", "eta0", "ramp"], ["eta_d", "eta_dot_d", "eta_ddot_d"])
+
+
 class ExcitationReference:
     """A multi-sine reference about the initial pose: ``step(t, dt, eta, nu, z_ref=None) -> Reference``.
 
@@ -91,24 +115,12 @@ class ExcitationReference:
         self._w = 2 * np.pi * config.frequencies  # rad/s, (nf,)
         self._phase = rng.uniform(0, 2 * np.pi, size=(6, nf))
         self._amp = (config.amplitude / nf)[:, None] * np.ones((6, nf))
-
-    def _ramp(self, t: float) -> tuple[float, float, float]:
-        """Raised cosine r(t) from 0 to 1 over ramp_time, with r′ and r″."""
-        T = self.config.ramp_time
-        if T <= 0 or t >= T:
-            return 1.0, 0.0, 0.0
-        a = math.pi / T
-        return 0.5 - 0.5 * math.cos(a * t), 0.5 * a * math.sin(a * t), 0.5 * a * a * math.cos(a * t)
+        self._fn = multisine_function(nf)
 
     def step(self, t: float, dt: float, eta, nu=None, z_ref=None) -> Reference:
-        """The multi-sine reference at ``t`` (η_d, η̇_d, η̈_d analytic; ν_d = J⁻¹η̇_d)."""
-        arg = self._w[None, :] * t + self._phase
-        s = np.sum(self._amp * np.sin(arg), axis=1)
-        ds = np.sum(self._amp * self._w * np.cos(arg), axis=1)
-        dds = -np.sum(self._amp * self._w ** 2 * np.sin(arg), axis=1)
-        r, dr, ddr = self._ramp(t)
-        eta_d = self.eta0 + r * s
-        eta_dot_d = dr * s + r * ds  # product rule on r(t)·s(t)
-        eta_ddot_d = ddr * s + 2 * dr * ds + r * dds
+        """The multi-sine reference at ``t`` (:func:`multisine_function`; ν_d = J⁻¹η̇_d)."""
+        c = self.config
+        out = self._fn(t, self._amp, self._phase, self._w, self.eta0, c.ramp_time)
+        eta_d, eta_dot_d, eta_ddot_d = (np.array(v).ravel() for v in out)
         nu_d = np.asarray(self._J_inverse(eta_d[3:6])) @ eta_dot_d  # ν_d = J(Θ_d)⁻¹ η̇_d
         return Reference(eta_d, eta_dot_d, eta_ddot_d, nu_d, 0, False, math.nan, False)

@@ -80,6 +80,9 @@ __all__ = [
     "local_polynomial",
     "parameter_scales",
     "holdout_validation",
+    "replay_validation",
+    "check_replay_options",
+    "REPLAY_SUBSTEPS",
 ]
 
 _ANGLES = ("phi", "theta", "psi")
@@ -164,6 +167,9 @@ class IdentificationResult:
         Logged states over the hold-out (NaN where a state was not logged).
     settings : dict
         The method and its settings (written to identification.json).
+    replay : dict
+        The log replayed through ``rovctl replay``'s machinery at the identified and the nominal θ
+        (:func:`replay_validation`); empty when not asked.
     """
 
     names: tuple
@@ -178,6 +184,7 @@ class IdentificationResult:
     X_holdout: np.ndarray
     logged_holdout: np.ndarray
     settings: dict = field(default_factory=dict)
+    replay: dict = field(default_factory=dict)
 
     def parameters(self) -> dict:
         """{name: {estimate, std_error, relative_change, excited, nominal, reason}}."""
@@ -201,6 +208,7 @@ class IdentificationResult:
             "holdout_nrmse": dict(self.holdout_nrmse),
             "not_excited": [n for n, e in zip(self.names, self.excited) if not e],
             "method": dict(self.settings),
+            **({"replay": dict(self.replay)} if self.replay else {}),
         }
 
     def plot(self, path, title: str = "") -> Path:
@@ -373,7 +381,8 @@ class _RegressorRows:
 def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, regularisation: float = 1e-6,
              window: float = 1.0, polyorder: int = 3, excitation_threshold: float = 0.05,
              max_step: float = 0.02, inputs: str = "auto", source=None,
-             chunk_rows: int = 4096) -> IdentificationResult:
+             chunk_rows: int = 4096, replay: bool = False, replay_horizon: float | None = 1.0,
+             replay_reset_every: float | None = 10.0, replay_max_step: float = 0.01) -> IdentificationResult:
     """Estimate θ of ``model`` from a log (method in the module docstring).
 
     Parameters
@@ -402,6 +411,14 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
     chunk_rows : int
         Midpoints per block of the regression (memory ∝ this and the log, never Φ of the whole
         log); the result does not depend on it beyond rounding.
+    replay : bool
+        Also replay the whole log at the identified and at the nominal θ (:func:`replay_validation`,
+        ``rovctl replay``'s machinery) into ``IdentificationResult.replay`` (the CLI does by default; off
+        here so that studies calling this many times do not pay for it).
+    replay_horizon, replay_reset_every : float or None
+        The replay's k-step-ahead horizon and re-initialisation period, s (None or 0: not made).
+    replay_max_step : float
+        The replay's largest RK4 substep, s.
 
     Returns
     -------
@@ -426,10 +443,13 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
         raise InputError(f"must be an integer 2 … 6, got {polyorder}", key="--polyorder")
     if not excitation_threshold > 0:
         raise InputError(f"must be positive, got {excitation_threshold}", key="--excitation-threshold")
+    replay_horizon, replay_reset_every, replay_max_step = check_replay_options(replay_horizon, replay_reset_every,
+                                                                               replay_max_step)
     try:
         log = read_log((list(log_columns), np.asarray(log_data, dtype=float)), model.params, inputs)
     except InputError as exc:
         raise InputError(exc.reason, src, exc.key) from None
+    _check_horizon(log, replay, replay_horizon, src)
     for s in _REQUIRED:
         if s not in log.logged:
             raise InputError("missing column (identification needs x, y, z and psi; other states are "
@@ -578,15 +598,30 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
 
     # ---- hold-out: free simulation of the identified model -------------------------------------------
     ks = k_split
-    lo = int(np.clip(ks - m, 0, n - 2 * m - 1))
-    x_s = local_polynomial(t, np.column_stack([eta_log, nu_log]), t[[ks]], np.array([lo]), 2 * m + 1,
-                           polyorder, 1)
-    eta0, eta0_d = x_s[0][0, :6], x_s[1][0, :6]
-    nu0 = np.where(np.array(nu_logged), x_s[0][0, 6:], np.array(model.J_inverse(eta0[3:6])) @ eta0_d)
-    x0 = np.concatenate([eta0, nu0])
-    if level:
-        x0[[3, 4]] = 0.0
-    hold = holdout_validation(model, log, theta, ks, x0, src, max_step)
+
+    def smoothed_state(k):
+        """The state at row k from the local polynomial (unlogged ν from J⁻¹η̇, unlogged φ, θ as 0)."""
+        lo = int(np.clip(k - m, 0, n - 2 * m - 1))
+        x_s = local_polynomial(t, np.column_stack([eta_log, nu_log]), t[[k]], np.array([lo]), 2 * m + 1,
+                               polyorder, 1)
+        eta0, eta0_d = x_s[0][0, :6], x_s[1][0, :6]
+        nu0 = np.where(np.array(nu_logged), x_s[0][0, 6:], np.array(model.J_inverse(eta0[3:6])) @ eta0_d)
+        x0 = np.concatenate([eta0, nu0])
+        if level:
+            x0[[3, 4]] = 0.0
+        return x0
+
+    hold = holdout_validation(model, log, theta, ks, smoothed_state(ks), src, max_step)
+    # ---- replay of the whole log at the identified and the nominal θ ---------------------------------------
+    replayed = {}
+    if replay:
+        full = all(s in log.logged for s in STATE_NAMES)
+        replayed = replay_validation(model, log_columns, log_data, {"identified": theta, "nominal": theta_nom},
+                                     x0=None if full else smoothed_state(0), inputs=inputs, horizon=replay_horizon,
+                                     reset_every=replay_reset_every, max_step=replay_max_step, source=src)
+        replayed["settings"]["x0_source"] = ("the log's first row" if full else
+                                             "the smoothed log at its first row (unlogged nu from J^-1 d(eta)/dt, "
+                                             "unlogged phi, theta as 0)")
     t_h, X_h, L_h, nrmse, t_diverged = t[ks:], hold["X"], hold["logged"], hold["nrmse"], hold["diverged_at"]
 
     settings = {
@@ -646,6 +681,7 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
         X_holdout=X_h,
         logged_holdout=L_h,
         settings=settings,
+        replay=replayed,
     )
 
 
@@ -685,6 +721,137 @@ def holdout_validation(model, log, theta, k_split: int, x0, source, max_step: fl
             rms = float(np.sqrt(np.mean(e**2))) if t_diverged is None else math.nan
         nrmse[s] = rms / span if span > 0 else math.nan
     return {"X": X_h, "logged": L_h, "nrmse": nrmse, "diverged_at": t_diverged}
+
+
+#: RK4 substeps the k-step-ahead replay of one θ may take: the stride between predictions is the
+#: smallest that keeps within it (every sample on a few-minute log at 20 Hz; every 36th on 1 h)
+REPLAY_SUBSTEPS = 200_000
+
+
+def check_replay_options(horizon, reset_every, max_step) -> tuple:
+    """(horizon, reset_every, max_step) as floats (None or 0 switches a comparison off), checked before
+    any work: an InputError naming the ``identify`` option otherwise."""
+    out = []
+    for value, key, optional in ((horizon, "--replay-horizon", True), (reset_every, "--replay-reset-every", True),
+                                 (max_step, "--replay-max-step", False)):
+        if value is None and optional:
+            out.append(None)
+            continue
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise InputError(f"must be a number of seconds, got {value!r}", key=key) from None
+        if optional and not (math.isfinite(v) and v >= 0):
+            raise InputError(f"must be a number of seconds ≥ 0 (0 switches it off), got {value}", key=key)
+        if not optional and not (math.isfinite(v) and v > 0):
+            raise InputError(f"must be a positive number of seconds, got {value}", key=key)
+        out.append(v if v > 0 else None)
+    return tuple(out)
+
+
+class _ModelAtTheta:
+    """The model at a fixed θ as :func:`rovctl.studies.replay.replay_log` uses a vessel: ``params`` (the
+    thrusters, for rpm logs), ``name``, ``form`` and ``dynamics(x, tau)`` = ``dynamics_theta(x, tau, θ)``
+    — what ``rovctl replay LOG --model model.toml`` integrates for the identified model.toml."""
+
+    def __init__(self, model, theta):
+        import casadi as ca
+
+        self.params, self.name, self.form = model.params, model.name, model.form
+        x, tau = ca.SX.sym("x", 12), ca.SX.sym("tau", 6)
+        self.dynamics = ca.Function("dynamics", [x, tau], [model.dynamics_theta(x, tau, ca.DM(np.asarray(theta, float)))],
+                                    ["x", "tau"], ["xdot"])
+
+
+def _check_horizon(log, replay, horizon, source):
+    """The replay's k-step-ahead horizon must be shorter than the log (checked before the fit)."""
+    span = float(log.t[-1] - log.t[0])
+    if replay and horizon is not None and all(s in log.logged for s in STATE_NAMES) and horizon >= span:
+        raise InputError(f"the replay horizon of {horizon:g} s is not shorter than the log ({span:.6g} s)", source,
+                         "--replay-horizon")
+
+
+def replay_validation(model, log_columns, log_data, thetas: Mapping[str, np.ndarray], x0=None, inputs: str = "auto",
+                      horizon: float | None = 1.0, reset_every: float | None = 10.0, max_step: float = 0.01,
+                      source=None) -> dict:
+    """The whole log replayed back to back at each θ of ``thetas`` (:func:`rovctl.studies.replay.replay_log`,
+    the machinery of ``rovctl replay``: inputs held between rows, RK4 substeps ≤ ``max_step``).
+
+    Three comparisons per θ (``rovctl.studies.replay``'s module docstring): ``free_run`` from ``x0``;
+    ``k_step_ahead`` (``horizon`` s from every stride-th logged sample, the stride keeping within
+    :data:`REPLAY_SUBSTEPS`) and ``reset_every`` (re-initialised from the log every ``reset_every`` s).
+    The last two start from logged states and so need all twelve logged; without them only the free run
+    is made, from ``x0`` (the identification's estimate of the initial state). Per logged state,
+    NRMSE = RMS(simulated − logged) / (max − min of the logged state over the whole log).
+
+    Parameters
+    ----------
+    model : VesselModel
+    log_columns, log_data
+        The log.
+    thetas : mapping label -> ndarray (nθ,)
+        E.g. ``{"identified": θ̂, "nominal": θ_nom}``.
+    x0 : ndarray (12,), optional
+        Initial state of the free run; default (and required when a state is not logged) the first row.
+    horizon, reset_every : float or None
+        s; None switches the comparison off.
+    max_step : float
+        Largest RK4 substep, s.
+
+    Returns
+    -------
+    dict
+        ``definition``, ``settings`` (with the ``rovctl replay`` command that reproduces the
+        identified model's figures), per label the three comparisons, and ``nrmse`` per label,
+        comparison and logged state.
+    """
+    from .replay import DEFINITIONS, comparison_document, read_log, replay_log
+
+    table = (list(log_columns), np.asarray(log_data, dtype=float))
+    log = read_log(table, model.params, inputs)
+    missing = [s for s in STATE_NAMES if s not in log.logged]
+    note = None
+    if missing and (horizon or reset_every):
+        note = (f"k_step_ahead and reset_every re-initialise from the logged state; the log lacks "
+                f"{', '.join(missing)}: free run only")
+        horizon = reset_every = None
+    span = float(log.t[-1] - log.t[0])
+    if horizon is not None and horizon >= span:
+        raise InputError(f"the horizon of {horizon:g} s is not shorter than the log ({span:.6g} s)",
+                         source or log.source, "--replay-horizon")
+    stride = None
+    if horizon is not None:
+        per = math.ceil(horizon / max_step * (1 - 1e-9)) + 1
+        stride = max(1, math.ceil(log.t.size * per / REPLAY_SUBSTEPS))
+    x_init = None if x0 is None else np.asarray(x0, float).ravel()
+    if x_init is None and missing:
+        raise InputError(f"no initial state for the replay: the log lacks {', '.join(missing)}", source or log.source,
+                         f"column {missing[0]!r}")
+    out = {"definition": {**DEFINITIONS,
+                          "nrmse": "rms(simulated - logged) / (max(logged) - min(logged)) over the whole log: the "
+                                   "range of the logged signal, not its standard deviation"}}
+    nrmse = {}
+    info = None
+    for label, theta in thetas.items():
+        with np.errstate(over="ignore", invalid="ignore"):
+            res = replay_log(table, _ModelAtTheta(model, theta), x0=x_init, max_step=max_step, inputs=inputs,
+                             horizon=horizon, reset_every=reset_every, stride=stride)
+        doc = comparison_document(res)
+        info = {k: doc[k] for k in ("model", "form", "input", "max_step_s", "rows", "rk4_substeps", "x0", "x0_from")}
+        out[label] = {k: doc[k] for k in ("free_run", "k_step_ahead", "reset_every")}
+        nrmse[label] = {k: ({s: v["nrmse"] for s, v in doc[k]["states"].items()} if doc[k] else None)
+                        for k in ("free_run", "k_step_ahead", "reset_every")}
+    command = ["rovctl replay", str(source or log.source), "--model DIR/model.toml", f"--max-step {max_step:g}"]
+    if x_init is not None:
+        command.append('--x0 "' + ",".join(repr(float(v)) for v in x_init) + '"')
+    if horizon is not None:
+        command += [f"--horizon {horizon:g}", f"--stride {stride}"]
+    if reset_every is not None:
+        command.append(f"--reset-every {reset_every:g}")
+    out["settings"] = {**(info or {}), "horizon_s": horizon, "stride": stride, "reset_every_s": reset_every,
+                       "note": note, "command": " ".join(command)}
+    out["nrmse"] = nrmse
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -815,6 +982,10 @@ def write_identification(result: IdentificationResult, out_dir, model, document:
     text = "".join(f"# {line}\n" for line in header.splitlines()) + dump_toml(doc)
     data = result.to_dict()
     data["method"]["vessel_file_notes"] = notes
+    if "replay" in data:  # the command that reproduces the identified model's replay, with this folder's file
+        settings = dict(data["replay"]["settings"])
+        settings["command"] = settings["command"].replace("DIR/model.toml", str(out_dir / "model.toml"))
+        data["replay"] = {**data["replay"], "settings": settings}
     log_name = Path(str(result.settings.get("log", "log"))).name
     fig = dof_panels_figure(result.t_holdout, {"identified model, free simulation": result.X_holdout,
                                                "logged": result.logged_holdout},

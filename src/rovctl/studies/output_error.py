@@ -28,8 +28,12 @@ system
 Marquardt damping decreased on success) is solved by a banded LU of the node-state block and the
 Schur complement on θ (:func:`_kkt_solve`; O(N) time and memory), and the
 step is accepted by backtracking on the ℓ₁ merit ½‖r‖² + ρ‖c‖₁ (Nocedal & Wright 2006 §18.3).
-Started from the equation-error θ̂ and the smoothed logged states (unlogged ν from J(Θ)⁻¹η̇,
-unlogged φ, θ, p, q as 0). Two passes: weights from a model-free noise estimate of each logged
+Started from the equation-error θ̂ and the logged states; unlogged states (a partial log, e.g. x, y,
+z, ψ, u, r) from a tracking simulation of the equation-error model (:func:`tracking_simulation`:
+each segment integrated from the logged states at its node and the previous segment's end, unlogged
+linear ν = R(Θ)ᵀṗ from the smoothed log) — started at 0 the fit found a local minimum on a log whose
+roll and pitch move. The excited subset is chosen on the Fisher information of the logged states at
+that starting point. Two passes: weights from a model-free noise estimate of each logged
 state (its fourth differences, σ² = var(Δ⁴y)/70), then from the first pass's residuals.
 
 Sensitivities: the step's Jacobian is chained through the four RK4 stages, each stage's Jacobian
@@ -65,7 +69,7 @@ from ..errors import InputError
 from ..vessel.model import kinematics_matrix, wrap_angle
 from ..vessel.params import NU_NAMES, STATE_NAMES
 
-__all__ = ["stage_function", "StageSensitivity", "identify_output_error", "noise_estimate"]
+__all__ = ["stage_function", "StageSensitivity", "identify_output_error", "noise_estimate", "tracking_simulation"]
 
 _ANGLES = ("phi", "theta", "psi")
 #: stage evaluations per compiled call (a short last block is padded)
@@ -353,9 +357,9 @@ def _kkt_solve(prob, ev, mu, rhs=True):
         put(l0, s0[1:], np.ascontiguousarray(eye))
         put(s0[1:], l0, np.ascontiguousarray(eye))
     Bm = np.zeros((n, p))
-    Bm[(s0[:, None] + np.arange(12)[None]).ravel()] = ev["H_st"].reshape(-1, p)
+    Bm[(s0[:, None] + np.arange(12)[None]).ravel()] = ev["H_st"].reshape(12 * Ns, p)  # p = 0: states only
     if Ns > 1:
-        Bm[(l0[:, None] + np.arange(12)[None]).ravel()] = -ev["St_end"][:-1].reshape(-1, p)
+        Bm[(l0[:, None] + np.arange(12)[None]).ravel()] = -ev["St_end"][:-1].reshape(12 * (Ns - 1), p)
     r_in = np.zeros(n)
     r_in[(s0[:, None] + np.arange(12)[None]).ravel()] = -ev["g_s"].reshape(-1)
     if Ns > 1:
@@ -429,6 +433,63 @@ def _solve(prob, S, vt, W, max_iter, tol, log):
     return S, vt, ev, history, converged
 
 
+def tracking_simulation(model, prob, theta, S, logged_names, eta_dot_nodes) -> np.ndarray:
+    """Node states for the unlogged states: the model at ``theta`` simulated over each shooting segment
+    with the log's inputs held (the segment's own RK4 substeps, as the fit integrates), started at each
+    node from the logged states there and the previous segment's end for the rest.
+
+    Unlogged linear velocities at a node are R(Θ)ᵀ ṗ (ṗ from the smoothed logged positions, Θ the node's
+    attitude, logged or simulated: thesis (2.1)); unlogged angular rates are T(Θ)⁻¹ Θ̇ when
+    φ, θ and ψ are all logged, else the simulated ones. Unlogged φ, θ come from the simulation: the
+    thesis vehicle's roll and pitch are passively stable (§5.1.2), so driven by the logged τ they follow
+    the vehicle's to within the initial θ's error instead of starting at 0.
+
+    Parameters
+    ----------
+    model : VesselModel
+    prob : _Problem
+        The shooting problem: gives the segments' inputs (Ns, L, 6), step lengths (Ns, L) and substeps.
+    theta : ndarray (nθ,)
+    S : ndarray (Ns, 12)
+        Node states with the logged states filled in.
+    logged_names : sequence of str
+    eta_dot_nodes : ndarray (Ns, 6)
+        η̇ at the nodes (m/s, rad/s), from the smoothed log (only the logged components are used).
+
+    Returns
+    -------
+    ndarray (Ns, 12)
+    """
+    from ..vessel.integrators import many_steps, rk4_step_variable
+    from ..vessel.model import rotation
+
+    Ns, L, n_sub = prob.Ns, prob.L, prob.n_sub
+    logged = np.array([s in logged_names for s in STATE_NAMES])
+    segment = many_steps(rk4_step_variable(model.dynamics_theta), L * n_sub)
+    th = np.asarray(theta, float).reshape(-1, 1)
+    tau = np.repeat(prob.tau, n_sub, axis=1)  # (Ns, L·n_sub, 6)
+    h = np.repeat(prob.h, n_sub, axis=1)  # padded steps have h = 0: RK4 is the identity there
+    out = np.array(S, float)
+    angles_logged = all(s in logged_names for s in _ANGLES)
+    x = out[0].copy()
+    for i in range(Ns):
+        if i:
+            x = np.where(logged, out[i], x)  # the logged states from the log, the others carried on
+        R = rotation(x[3:6])
+        lin = R.T @ eta_dot_nodes[i, :3]
+        x[6:9] = np.where(logged[6:9], x[6:9], lin)
+        if angles_logged:
+            Tinv = np.array(model.J_inverse(x[3:6]))[3:, 3:]
+            x[9:12] = np.where(logged[9:12], x[9:12], Tinv @ eta_dot_nodes[i, 3:])
+        out[i] = x
+        if i + 1 < Ns:
+            X = np.array(segment(x, tau[i].T, th, h[i][None, :]))
+            x = X[:, -1]
+            if not np.all(np.isfinite(x)):  # a model unstable over a segment: carry the node on
+                x = out[i].copy()
+    return out
+
+
 def _reduced_information(prob, ev):
     """Fisher information of the scaled θ of ``prob`` with the node states eliminated (the Schur
     complement of the Gauss–Newton KKT matrix on its θ block), (p, p)."""
@@ -500,7 +561,9 @@ def identify_output_error(log_columns, log_data, model, holdout: float = 0.2, se
                           max_step: float = 0.05, max_iter: int = 40, tol: float = 1e-10,
                           inputs: str = "auto", source=None, compiled: bool = True, initial=None,
                           excitation_threshold: float = 0.05,
-                          progress=None, **equation_error_options):
+                          progress=None, replay: bool = False, replay_horizon: float | None = 1.0,
+                          replay_reset_every: float | None = 10.0, replay_max_step: float = 0.01,
+                          **equation_error_options):
     """Estimate θ by output-error multiple shooting (module docstring).
 
     Parameters
@@ -523,6 +586,9 @@ def identify_output_error(log_columns, log_data, model, holdout: float = 0.2, se
         The equation-error estimate to start from (computed when not given).
     progress : callable, optional
         Called with each iteration's record (dict).
+    replay, replay_horizon, replay_reset_every, replay_max_step
+        The whole log replayed at the output-error, the equation-error and the nominal θ
+        (:func:`rovctl.studies.identify.replay_validation`; as :func:`rovctl.studies.identify.identify`).
     **equation_error_options
         Passed to the equation-error initialiser (window, polyorder, regularisation, …).
 
@@ -534,7 +600,8 @@ def identify_output_error(log_columns, log_data, model, holdout: float = 0.2, se
     """
     from dataclasses import replace
 
-    from .identify import identify, parameter_scales, holdout_validation
+    from .identify import (_check_horizon, check_replay_options, holdout_validation, identify, local_polynomial,
+                           parameter_scales, replay_validation)
     from .replay import read_log
 
     t_start = time.perf_counter()
@@ -543,9 +610,18 @@ def identify_output_error(log_columns, log_data, model, holdout: float = 0.2, se
         raise InputError(f"must be an integer ≥ 1, got {segment}", key="--segment")
     if not (np.isfinite(max_step) and max_step > 0):
         raise InputError(f"must be a positive number of seconds, got {max_step}", key="--max-step")
+    replay_horizon, replay_reset_every, replay_max_step = check_replay_options(replay_horizon, replay_reset_every,
+                                                                               replay_max_step)
+    try:  # the replay's horizon against the log's length, before any work (a bad log: the initialiser says so)
+        _check_horizon(read_log((list(log_columns), np.asarray(log_data, dtype=float)), model.params, inputs), replay,
+                       replay_horizon, src)
+    except InputError as exc:
+        if exc.key == "--replay-horizon":
+            raise
+    # the initialiser is not replayed on its own: its θ is replayed below beside the output-error one
     ee = initial if initial is not None else identify(log_columns, log_data, model, holdout=holdout, inputs=inputs,
                                                       excitation_threshold=excitation_threshold,
-                                                      source=source, **equation_error_options)
+                                                      source=source, replay=False, **equation_error_options)
     log = read_log((list(log_columns), np.asarray(log_data, dtype=float)), model.params, inputs)
     t, tau_rows = log.t, log.tau
     t_split = t[0] + (1.0 - holdout) * (t[-1] - t[0])
@@ -566,14 +642,22 @@ def identify_output_error(log_columns, log_data, model, holdout: float = 0.2, se
     Yf = Y[: k_split + 1]
     angle_cols = [s in _ANGLES for s in names_obs]
 
-    # ---- initial node states: the logged states, unlogged ν from J⁻¹ η̇ (finite differences of the
-    # logged η, which are all there: x, y, z, ψ are required), unlogged φ, θ, p, q as 0
+    # ---- initial node states: the logged states, unlogged ν from J⁻¹ η̇ (the smoothed logged η: x, y, z,
+    # ψ are required), unlogged φ, θ as 0 — then, below, the tracking simulation for the unlogged ones
     X0 = np.zeros((k_split + 1, 12))
     for c, j in enumerate(obs):
         X0[:, j] = Yf[:, c]
     missing_nu = [i for i, s in enumerate(NU_NAMES) if s not in log.logged]
+    # η̇ from the equation-error fit's smoother (a local polynomial over its window, at the samples): a
+    # plain finite difference of 1 cm position noise at 20 Hz is ≈ 0.14 m/s of velocity noise
+    eta_d = None
+    if len(obs) < 12:
+        n_fit_rows = k_split + 1
+        n_pts = int(min(max(ee.settings.get("window_samples", 10), 4), n_fit_rows))
+        order = int(min(ee.settings.get("polyorder", 3), n_pts - 2))
+        first = np.clip(np.arange(n_fit_rows) - n_pts // 2, 0, n_fit_rows - n_pts)
+        eta_d = local_polynomial(t[:n_fit_rows], X0[:, :6], t[:n_fit_rows], first, n_pts, order, 1)[1]
     if missing_nu:
-        eta_d = np.gradient(X0[:, :6], t[: k_split + 1], axis=0)
         Jinv = np.array(model.J_inverse.map(X0.shape[0])(X0[:, 3:6].T)).reshape(6, -1, 6)
         nu_from_eta = np.einsum("ikj,kj->ki", Jinv, eta_d)
         for i in missing_nu:
@@ -594,6 +678,13 @@ def identify_output_error(log_columns, log_data, model, holdout: float = 0.2, se
     # θ at the start (weights from the noise estimate) with the same greedy rule and threshold
     everything = problem(np.ones(model.n_theta, bool), theta0)
     S = X0[everything.sample_index[:, 0]].copy()
+    unlogged = [s for s in STATE_NAMES if s not in names_obs]
+    if unlogged:
+        # the unlogged states (φ, θ, p, q, v, w of the sea-trial log) start at 0 / J(0)⁻¹η̇ above: far from
+        # the truth when roll and pitch move, and θ then fits a local minimum (K_cd_2 14× off on the 40 s
+        # test log). They start instead from the initial model driven by the log's inputs, re-joined to
+        # the log at every node (:func:`tracking_simulation`)
+        S = tracking_simulation(model, everything, theta0, S, names_obs, eta_d[everything.sample_index[:, 0]])
     ev_all = everything.evaluate(S, theta0 / scale, 1.0 / sigma)
     ev_all["S"] = S
     F_all = _reduced_information(everything, ev_all)
@@ -674,6 +765,16 @@ def identify_output_error(log_columns, log_data, model, holdout: float = 0.2, se
     # ---- hold-out from the model's own state at the split ----------------------------------------------
     x_split = ev["X_end"][-1]
     hold = holdout_validation(model, log, theta, k_split, x_split, src, max_step=min(max_step, 0.02))
+    replayed = {}
+    if replay:
+        full = not unlogged
+        replayed = replay_validation(model, log_columns, log_data,
+                                     {"identified": theta, "equation_error": np.asarray(ee.theta, float),
+                                      "nominal": np.asarray(model.theta_nominal, float)},
+                                     x0=None if full else S[0], inputs=inputs, horizon=replay_horizon,
+                                     reset_every=replay_reset_every, max_step=replay_max_step, source=src)
+        replayed["settings"]["x0_source"] = ("the log's first row" if full else
+                                             "the output-error fit's node state at the first row")
 
     settings = {k: ee.settings[k] for k in ("log", "model", "form", "input", "holdout", "t_split_s")
                 if k in ee.settings}
@@ -687,6 +788,10 @@ def identify_output_error(log_columns, log_data, model, holdout: float = 0.2, se
         "n_residuals": int(m_res),
         "fitted_states": names_obs,
         "initialiser": "equation-error estimate",
+        "unlogged_states": unlogged,
+        "unlogged_initial_states": ("tracking simulation of the equation-error model: each shooting segment "
+                                    "integrated with the logged inputs from the logged states at its node and the "
+                                    "previous segment's end for the unlogged ones" if unlogged else None),
         "excitation": "greedy on the output-error Fisher information of all theta at the initial point (node states "
                       "eliminated): fix the parameter with the largest relative Cramer-Rao standard error while it "
                       "exceeds the threshold",
@@ -709,4 +814,4 @@ def identify_output_error(log_columns, log_data, model, holdout: float = 0.2, se
         "holdout_simulation": "RK4 of dynamics_theta from the fitted model state at the split",
     })
     return replace(ee, theta=theta, std_error=std_error, relative_change=rel_change, excited=free.copy(), reasons=reasons,
-                   holdout_nrmse=hold["nrmse"], X_holdout=hold["X"], settings=settings)
+                   holdout_nrmse=hold["nrmse"], X_holdout=hold["X"], settings=settings, replay=replayed)

@@ -59,11 +59,77 @@ __all__ = [
     "compare_forces",
     "plot_force_comparison",
     "NED_TO_MOORDYN",
+    "SEABED_OMEGA_DT",
+    "STABILITY_MARGIN",
+    "rk_stable_omega_dt",
 ]
 
 #: NED → MoorDyn (x north, y west, z up): a rotation by π about x, its own inverse.
 NED_TO_MOORDYN = np.diag([1.0, -1.0, -1.0])
 NED_TO_MOORDYN.setflags(write=False)
+
+#: The seabed contact's natural frequency times MoorDyn's internal step, ω_c·dtM, when rovctl derives
+#: kBot and cBot (critically damped contact): a factor 4 inside the RK2/Heun/Euler limit ω·dt = 2 of
+#: a critically damped mode, a factor 2–3 inside the measured one (docs/umbilical.md, "Seabed contact").
+SEABED_OMEGA_DT = 0.5
+
+#: Fraction of the linear stability bound a configuration may use: MoorDyn lines were measured to
+#: diverge at 0.78–0.9 of the bound (a jerked or slack line, the unilateral contact), never below 0.78.
+STABILITY_MARGIN = 0.75
+
+#: Stability polynomials R(z) of MoorDyn's explicit schemes on ẏ = λy, z = λ·dtM. Any two-stage
+#: second-order Runge–Kutta (MoorDyn's RK2, Heun) has R = 1 + z + z²/2 (Hairer & Wanner 1996, IV.2).
+_STABILITY_POLYNOMIALS = {
+    "euler": (1.0, 1.0),
+    "heun": (1.0, 1.0, 0.5),
+    "rk2": (1.0, 1.0, 0.5),
+    "rk4": (1.0, 1.0, 0.5, 1.0 / 6.0, 1.0 / 24.0),
+}
+
+
+def rk_stable_omega_dt(zeta: float, scheme: str = "RK2") -> float | None:
+    """Largest ω·dt at which an explicit scheme integrates a damped oscillator without growth.
+
+    The mode ẍ + 2ζω ẋ + ω² x = 0 has eigenvalues λ = ω(−ζ ± √(ζ² − 1)); the scheme is stable while
+    |R(λ dt)| ≤ 1 for both. For ζ ≥ 1 the fast real eigenvalue ω(ζ + √(ζ² − 1)) sets the limit,
+    so ω·dt ≤ 2/(ζ + √(ζ² − 1)) for RK2: a heavily over-damped contact (large cBot) needs a tiny step.
+
+    Parameters
+    ----------
+    zeta : float
+        Damping ratio, ≥ 0.
+    scheme : str
+        MoorDyn scheme name (Euler, Heun, RK2, RK4; case-insensitive).
+
+    Returns
+    -------
+    float or None
+        The bound on ω·dt (bisection to 1e-9 relative), None for a scheme without a known polynomial
+        (implicit and multistep schemes are not checked).
+    """
+    coeffs = _STABILITY_POLYNOMIALS.get(scheme.lower())
+    if coeffs is None:
+        return None
+    if zeta >= 1.0:
+        lam = np.array([-(zeta - math.sqrt(zeta * zeta - 1.0)), -(zeta + math.sqrt(zeta * zeta - 1.0))], dtype=complex)
+    else:
+        lam = np.array([complex(-zeta, math.sqrt(1.0 - zeta * zeta))])
+
+    def grows(x: float) -> bool:
+        z = lam * x
+        return bool(np.max(np.abs(sum(c * z**k for k, c in enumerate(coeffs)))) > 1.0 + 1e-12)
+
+    hi = 1e-3
+    while not grows(hi):  # the explicit schemes' regions are bounded: this ends
+        hi *= 2.0
+        if hi > 1e3:  # pragma: no cover - only for a region that is not bounded
+            return math.inf
+    lo = 0.0
+    while hi - lo > 1e-9 * hi:  # the first growth along the ray (the regions are star-shaped here)
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if grows(mid) else (mid, hi)
+    return lo
+
 
 def _time_scheme(v, source, key) -> str:
     if not isinstance(v, str) or not v.isalnum():
@@ -93,6 +159,9 @@ UMBILICAL = Schema("umbilical", {
     "segments": integer(40, "lumped-mass segments", ge=1),
     "time_step": number(1e-3, "MoorDyn internal step", unit="s", gt=0.0),
     "water_depth": number(1000.0, "depth of a flat seabed", unit="m", gt=0.0),
+    "seabed_stiffness": number(None, "seabed contact stiffness MoorDyn kBot (derived from the line and time_step if omitted)",
+                               unit="Pa/m", gt=0.0),
+    "seabed_damping": number(None, "seabed contact damping MoorDyn cBot (critical if omitted)", unit="Pa·s/m", ge=0.0),
     "water_density": number(1025.0, "sea water density", unit="kg/m³", gt=0.0),
     "gravity": number(9.81, "gravity", unit="m/s²", gt=0.0),
     "relative_current": boolean(True, "apply the NED current to the line's drag"),
@@ -138,7 +207,13 @@ class UmbilicalConfig:
         MoorDyn's internal step, s. Default 1e-3: for the default line at 40 segments, 4e-3 diverges,
         2e-3 and 1e-3 give forces within 0.01 % of 5e-4 (docs/umbilical.md).
     water_depth : float
-        Depth of a flat seabed, m (contact with MoorDyn's default kBot, cBot). Default 1000.
+        Depth of a flat seabed, m. Default 1000.
+    seabed_stiffness, seabed_damping : float or None
+        MoorDyn's kBot (Pa/m) and cBot (Pa·s/m): the contact force on a node is
+        (kBot·δ − cBot·ż)·d·l_node for a penetration δ. Omitted (the default), rovctl derives them
+        so that the contact mode is critically damped with ω_c·time_step = :data:`SEABED_OMEGA_DT`
+        (see :attr:`seabed_contact`); MoorDyn's own defaults (3e6, 3e5) make the contact of a light
+        cable 13× over-damped and unstable above ≈ 3e-4 s (docs/umbilical.md, "Seabed contact").
     water_density, gravity : float
         Default 1025 kg/m³, 9.81 m/s².
     relative_current : bool
@@ -172,6 +247,8 @@ class UmbilicalConfig:
     segments: int = 40
     time_step: float = 1e-3
     water_depth: float = 1000.0
+    seabed_stiffness: float | None = None
+    seabed_damping: float | None = None
     water_density: float = 1025.0
     gravity: float = 9.81
     relative_current: bool = True
@@ -185,6 +262,64 @@ class UmbilicalConfig:
     def wet_weight_per_length(self) -> float:
         """w = (m_l − ρ π d²/4)·g, N/m (positive: the line sinks)."""
         return (self.mass_per_length - self.water_density * math.pi * self.diameter**2 / 4.0) * self.gravity
+
+    @property
+    def seabed_contact(self) -> tuple[float, float]:
+        """(kBot Pa/m, cBot Pa·s/m) passed to MoorDyn.
+
+        A node resting on the seabed is a mass m·l on a spring kBot·d·l and a dashpot cBot·d·l
+        (MoorDyn's Line.cpp), so its contact mode has, independently of the segment length,
+
+            ω_c² = kBot·d / m,   2 ζ_c ω_c = cBot·d / m,
+
+        with m the line's mass per length in air, m_l. (MoorDyn's node mass adds ρ C_an π d²/4 of
+        added mass normal to the line, but the measured stability limits follow m_l, not m_l plus
+        added mass: docs/umbilical.md. m_l is the lower bound on the node's inertia, so the bound is
+        the safe one.) Derived values: ω_c = SEABED_OMEGA_DT / time_step and ζ_c = 1 (critical: no
+        bounce); a given kBot keeps its ω_c and gets the critical cBot. The static penetration is
+        w/(m_l ω_c²): 6 µm for the default line at 1e-3 s.
+        """
+        m_n, d = self.mass_per_length, self.diameter
+        kb = self.seabed_stiffness
+        if kb is None:
+            kb = m_n * (SEABED_OMEGA_DT / self.time_step) ** 2 / d
+        cb = self.seabed_damping
+        if cb is None:
+            cb = 2.0 * m_n * math.sqrt(kb * d / m_n) / d
+        return kb, cb
+
+    def stable_time_steps(self) -> dict:
+        """Upper bounds on MoorDyn's internal step from the line's two fastest linear modes, s.
+
+        * ``axial``: the highest axial mode of the N-segment chain, ω_a = (2/l)·√(EA/m_l) with
+          l = L/N (the chain's stiffness matrix has eigenvalues up to 4·EA/l); MoorDyn's ``BA = −ζ``
+          gives that mode exactly the damping ratio ζ (c = ζ l √(E ρ_line), Line.cpp), so
+          dt ≤ x(ζ)/ω_a.
+        * ``seabed``: the contact mode of :attr:`seabed_contact`, dt ≤ x(ζ_c)/ω_c (only if the line
+          can reach the seabed).
+
+        x(ζ) is :func:`rk_stable_omega_dt` of the time scheme. These are linear bounds: a line
+        that goes slack or is jerked can diverge a little below them (measured down to 0.78 of the
+        bound), so :meth:`from_dict` accepts ``time_step ≤ STABILITY_MARGIN × bound``.
+
+        Returns
+        -------
+        dict
+            ``{"axial": s, "seabed": s or None}``; empty if the scheme has no known polynomial.
+        """
+        l_seg = self.length / self.segments
+        omega_a = 2.0 / l_seg * math.sqrt(self.EA / self.mass_per_length)
+        x_a = rk_stable_omega_dt(self.damping_ratio, self.time_scheme)
+        if x_a is None:
+            return {}
+        out = {"axial": x_a / omega_a, "seabed": None}
+        if self.top[2] + self.length >= self.water_depth:  # the line can reach the seabed
+            kb, cb = self.seabed_contact
+            m_n, d = self.mass_per_length, self.diameter
+            omega_c = math.sqrt(kb * d / m_n)
+            zeta_c = cb * d / (2.0 * m_n * omega_c)
+            out["seabed"] = rk_stable_omega_dt(zeta_c, self.time_scheme) / omega_c
+        return out
 
     @classmethod
     def defaults(cls) -> "UmbilicalConfig":
@@ -217,6 +352,20 @@ class UmbilicalConfig:
             raise InputError("the top point must not be above the surface (NED z ≥ 0)", source, f"{where}.top")
         if cfg.top[2] > cfg.water_depth:
             raise InputError("the top point is below the seabed (water_depth)", source, f"{where}.top")
+        bounds = cfg.stable_time_steps()
+        # the derived contact (ω_c·dt = SEABED_OMEGA_DT, ζ_c = 1) is always inside its bound: only
+        # given kBot/cBot values or too long a step for the axial mode can fail here
+        for mode, key in (("seabed", "seabed_damping" if cfg.seabed_damping is not None else "seabed_stiffness"),
+                          ("axial", "time_step")):
+            limit = bounds.get(mode)
+            if limit is not None and cfg.time_step > STABILITY_MARGIN * limit:
+                raise InputError(
+                    f"time_step {cfg.time_step:g} s is above {STABILITY_MARGIN:g} × the {cfg.time_scheme} "
+                    f"stability limit {limit:.3g} s of the line's {mode} mode (docs/umbilical.md); reduce time_step"
+                    + (" or give a smaller seabed_stiffness/seabed_damping" if mode == "seabed" else " or use fewer segments"),
+                    source,
+                    f"{where}.{key}",
+                )
         return cfg
 
     def to_dict(self) -> dict:
@@ -244,6 +393,7 @@ def write_moordyn_input(cfg: UmbilicalConfig, path, attach_ned, fixed_bottom: bo
     a = NED_TO_MOORDYN @ np.asarray(attach_ned, dtype=float)
     top = NED_TO_MOORDYN @ cfg.top
     bottom_type = "Fixed" if fixed_bottom else "Coupled"
+    kbot, cbot = cfg.seabed_contact
     text = f"""--------------------- MoorDyn Input File ------------------------------------
 rovctl umbilical (generated by rovctl.world.umbilical; frame: x north, y west, z up)
 ---------------------- LINE TYPES ----------------------------------------------------------
@@ -264,6 +414,8 @@ ID  LineType  AttachA  AttachB  UnstrLen  NumSegs  LineOutputs
 {cfg.gravity!r}  g
 {cfg.water_density!r}  rho
 {cfg.water_depth!r}  WtrDpth
+{kbot!r}  kBot
+{cbot!r}  cBot
 1  WaveKin
 {cfg.time_scheme}  tScheme
 0  writeLog
