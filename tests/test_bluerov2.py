@@ -18,6 +18,7 @@ import scipy.signal as sg
 
 from rovctl import load_vessel
 from rovctl.cli import main
+from rovctl.errors import InputError
 from rovctl.vessel.model import VesselModel
 from rovctl.vessel.params import parse_vessel, read_vessel_document
 from rovctl.vessel.thrusters import (
@@ -460,3 +461,22 @@ def test_bad_vessel_file_is_one_line_naming_the_key(change, key, text):
     with pytest.raises(InputError) as err:
         parse_vessel(doc, "bluerov2_heavy.toml")
     assert err.value.key == key and text in str(err.value) and "\n" not in str(err.value)
+
+
+def test_lateral_failure_and_rpm_mapping_are_data_not_minerva_names():
+    """`faults.lateral_failure_time` fails the thrusters that push along body y, found from the geometry
+    (Minerva: its one lateral thruster); the BlueROV2, whose horizontal thrusters are vectored at 45°, has
+    none, and the key is refused in one line naming it. The sea-trial bug is the data
+    `faults.rpm_mapping = { lateral = "port" }`, checked against the vessel's thruster names."""
+    from rovctl.mission.scenario import load_scenario
+
+    minerva = load_scenario(ROOT / "scenarios" / "survey.toml", overrides={"faults": {"lateral_failure_time": 50.0}})
+    assert minerva.faults.failures == (("lateral", 50.0),)
+    with pytest.raises(InputError) as e:
+        load_scenario(ROOT / "scenarios" / "bluerov2_survey.toml", overrides={"faults": {"lateral_failure_time": 5.0}})
+    assert e.value.key == "faults.lateral_failure_time" and "no lateral thruster" in str(e.value)
+    bug = load_scenario(ROOT / "scenarios" / "thesis_experiment_bug.toml")
+    assert bug.faults.mapping() == {"lateral": "port"}
+    with pytest.raises(InputError) as e:
+        load_scenario(ROOT / "scenarios" / "bluerov2_survey.toml", overrides={"faults": {"rpm_mapping": {"lateral": "port"}}})
+    assert e.value.key == "faults.rpm_mapping.lateral"

@@ -182,3 +182,25 @@ def test_written_scenario_loads_and_carries_the_design(tmp_path, minerva_path, p
     np.testing.assert_array_equal(s.plant.tau_max, cap)
     np.testing.assert_array_equal(s.excitation.frequencies, base.excitation.frequencies)
     assert s.controller_dt == base.controller_dt and s.plant.parameter_error == base.plant.parameter_error
+
+
+def test_a_base_that_extends_by_a_relative_path_writes_a_scenario_that_loads_elsewhere(tmp_path, minerva_path, params):
+    """A base scenario that `extends` another by a relative path: the written scenario is the base resolved
+    (absolute paths, every default), so it loads from the --out folder and flies the same scenario but the
+    design — it used to copy the raw text and fail after the design ("extends: base scenario not found")."""
+    from rovctl.commands.excite import write_scenario
+    from rovctl.mission.scenario import load_scenario
+
+    shipped = minerva_path.parents[1] / "scenarios" / "identification.toml"
+    (tmp_path / "base").mkdir()
+    (tmp_path / "base" / "identification.toml").write_bytes(shipped.read_bytes())  # model = "../models/…"
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / "minerva.toml").write_bytes(minerva_path.read_bytes())
+    child = tmp_path / "base" / "child.toml"
+    child.write_text('extends = "identification.toml"\n[scenario]\nname = "child"\n')
+    base = load_scenario(child)
+    cap = xd.thruster_capacity(params)
+    path = write_scenario(child, base, None, minerva_path, 90.0, cap, tmp_path / "out")
+    s = load_scenario(path)
+    np.testing.assert_array_equal(s.excitation.amplitude, base.excitation.amplitude)
+    assert s.excitation.seed == base.excitation.seed and s.duration == 90.0 and s.name == "child_designed"

@@ -421,3 +421,24 @@ def test_constant_force_offset_is_the_lqr_one_without_and_zero_with_the_disturba
     assert abs(x[5] - ETA_E[5]) < 5e-3 * abs(x_ss[5])
     # and the estimate is the force: d̂ = τ_d on the DOFs the plant can hold (X, Y, Z, N)
     np.testing.assert_allclose(free.disturbance[[0, 1, 2, 5]], tau_d[[0, 1, 2, 5]], atol=1e-3)
+
+
+def test_dare_with_an_unweighted_mode_at_the_unit_circle_is_solved_with_the_weight_floor():
+    """The BlueROV2's underactuated terminal cost: an unweighted mode on the unit circle (λ = 1) made
+    scipy's DARE fail ("eigenvalues too close to the unit circle") and the NMPC fail to build. With the
+    floor, P must satisfy the Riccati equation of the floored weights, P = Q′ + ΦᵀPΦ − ΦᵀPΓ(R + ΓᵀPΓ)⁻¹ΓᵀPΦ
+    (Anderson & Moore), to 1e-8 relative (a backward-stable solver's residual), and be positive definite."""
+    import scipy.linalg
+
+    from rovctl.control.nmpc import DARE_WEIGHT_FLOOR, dare_terminal_cost
+
+    Phi = np.diag([0.9, 1.0])
+    Gamma = np.array([[0.1], [0.1]])  # both modes reachable; the second, at λ = 1, carries no weight
+    Q, R = np.diag([1.0, 0.0]), np.array([[0.1]])
+    with pytest.raises((np.linalg.LinAlgError, ValueError)):
+        scipy.linalg.solve_discrete_are(Phi, Gamma, Q, R)
+    P, K = dare_terminal_cost(Phi, Gamma, Q, R)
+    Qf = np.diag([1.0, DARE_WEIGHT_FLOOR])
+    res = Qf + Phi.T @ P @ Phi - Phi.T @ P @ Gamma @ np.linalg.solve(R + Gamma.T @ P @ Gamma, Gamma.T @ P @ Phi) - P
+    assert np.max(np.abs(res)) <= 1e-8 * np.max(np.abs(P))
+    assert np.all(np.linalg.eigvalsh(P) > 0)

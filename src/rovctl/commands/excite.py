@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import tempfile
 from pathlib import Path
 
 __all__ = ["register", "run", "write_scenario", "DEFAULT_BASE"]
@@ -39,6 +40,10 @@ def register(sub, summary: str) -> None:
     p.set_defaults(func=run)
 
 
+#: the share of the log the identification holds out for validation (identify's --holdout default)
+HOLDOUT = 0.2
+
+
 def _fmt(v) -> str:
     return "—" if v is None or not math.isfinite(v) else f"{100 * v:.3g} %"
 
@@ -47,17 +52,20 @@ def write_scenario(base_path, base, designed, model_path, duration: float, capac
     """The base scenario file with the designed ``[excitation]`` amplitude and seed, the duration, the model and
     (generalised actuation) ``plant.tau_max`` = the thrusters' capacity, written to ``out_dir`` and loaded back
     (it must load as written) -> its path."""
-    from ..io import dump_toml, read_toml
-    from ..mission.scenario import load_scenario
+    from ..io import dump_toml
+    from ..mission.scenario import load_scenario, scenario_to_dict
 
-    raw = read_toml(base_path)
+    # the base resolved (every path absolute, every default filled in), so it loads from any folder
+    raw = scenario_to_dict(base)
+    raw.pop("extends", None)
     name = f"{base.name}_designed"
     raw.setdefault("scenario", {})
     raw["scenario"].update(name=name, duration=float(duration), model=str(Path(model_path).resolve()),
                            description=f"D-optimal multi-sine (rovctl excite) for {Path(model_path).name}; "
                                        f"from {Path(base_path).name}")
-    raw["excitation"] = {**raw.get("excitation", {}), "amplitude": [float(a) for a in designed.amplitude],
-                         "seed": int(designed.seed)}
+    if designed is not None:
+        raw["excitation"] = {**raw.get("excitation", {}), "amplitude": [float(a) for a in designed.amplitude],
+                             "seed": int(designed.seed)}
     if base.plant.actuation == "generalised":
         raw.setdefault("plant", {})["tau_max"] = [float(c) for c in capacity]
     out_dir = Path(out_dir)
@@ -99,11 +107,13 @@ def run(args) -> int:
     from ..studies.excitation_design import NOISE_SIGMA, THRESHOLD, design_report, thruster_capacity
 
     cap = thruster_capacity(model.params)
+    with tempfile.TemporaryDirectory() as tmp:  # the scenario this writes must load: checked before the design
+        write_scenario(base_path, base, None, args.model, duration, cap, tmp)
     envelope = np.asarray(base.excitation.amplitude, float)
     eta0 = np.asarray(base.eta0, float)
     margin = 0.8
-    out = design_report(model, base.excitation, eta0, duration, base.controller_dt, cap, envelope, margin=margin,
-                        seeds=tuple(range(seed0, seed0 + 4)), progress=lambda s: print(s, flush=True))
+    out = design_report(model, base.excitation, eta0, duration, base.controller_dt, cap, envelope, holdout=HOLDOUT,
+                        margin=margin, seeds=tuple(range(seed0, seed0 + 4)), progress=lambda s: print(s, flush=True))
     designed = out["schema"]
 
     scenario_path = write_scenario(base_path, base, designed, args.model, duration, cap, args.out)
@@ -115,7 +125,7 @@ def run(args) -> int:
     names = list(model.theta_names)
     doc = {
         "model": str(args.model), "base": str(base_path), "scenario": str(scenario_path), "duration_s": duration,
-        "log_dt_s": base.controller_dt, "fit_fraction": 0.8,
+        "log_dt_s": base.controller_dt, "fit_fraction": 1.0 - HOLDOUT,
         "noise_sigma": dict(zip(["x", "y", "z", "phi", "theta", "psi", "u", "v", "w", "p", "q", "r"],
                                 NOISE_SIGMA.tolist())),
         "excitation_threshold": THRESHOLD,

@@ -15,7 +15,7 @@ dt, solved every sample from the measured state x̂:
 * The reference over the horizon is extrapolated from the current guidance reference:
   η_r,k = η_d + k·dt·η̇_d, ν_r,k = ν_d, with ψ_d unwrapped to lie within π of the measured ψ so that
   the heading error ψ_k − ψ_r,k is the wrapped error.
-* u_r,k is the feed-forward thrust T⁺ τ_ff with τ_ff = model.inverse_dynamics(η_r,k, ν_d, 0) (the
+* u_r,k is the feed-forward thrust T⁺ τ_ff with τ_ff the inverse dynamics of the prediction model at its own θ (``_inverse_dynamics``: η_r,k, ν_d, 0; the
   force that holds the reference velocity against damping, restoring force, the cable spring and
   w), allocated by the pseudo-inverse over the healthy thrusters and clipped to the bounds
   (``effort_reference = "feedforward"``); or zero (``"zero"``). Penalising u − u_r rather than u
@@ -341,12 +341,25 @@ def linear_discretisation(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.n
     return Ed[:n, :n], Ed[:n, n:]
 
 
+#: the smallest diagonal weight, as a fraction of the largest, of a DARE that is not detectable without one
+DARE_WEIGHT_FLOOR = 1e-6
+
+
 def dare_terminal_cost(Phi, Gamma, Q, R) -> tuple[np.ndarray, np.ndarray]:
     """P and the LQR gain K (u = −K x) of x⁺ = Φx + Γu with stage cost ½xᵀQx + ½uᵀRu.
 
-    Inputs that do not act (zero columns of Γ, e.g. a failed thruster) must have R > 0.
+    Inputs that do not act (zero columns of Γ, e.g. a failed thruster) must have R > 0. A state with no
+    weight whose mode lies near the unit circle (a lightly damped sway velocity with its weight off in the
+    underactuated mode, an unweighted pitch) leaves the symplectic pencil without a stable deflating
+    subspace; then the DARE is solved with every diagonal weight raised to at least
+    :data:`DARE_WEIGHT_FLOOR` × the largest (makes the pair detectable; the tail's cost changes by that
+    fraction at most).
     """
-    P = scipy.linalg.solve_discrete_are(Phi, Gamma, Q, R)
+    try:
+        P = scipy.linalg.solve_discrete_are(Phi, Gamma, Q, R)
+    except (np.linalg.LinAlgError, ValueError):
+        floor = DARE_WEIGHT_FLOOR * float(np.max(np.diag(Q)))
+        P = scipy.linalg.solve_discrete_are(Phi, Gamma, Q + np.diag(np.maximum(floor - np.diag(Q), 0.0)), R)
     K = np.linalg.solve(R + Gamma.T @ P @ Gamma, Gamma.T @ P @ Phi)
     return 0.5 * (P + P.T), K
 

@@ -277,8 +277,6 @@ class SurveyLoop:
         self.L = L
         self.dt = L.dt
         mrac, act, bottom, sup = L.controller, L.act, L.bottom, L.supervisor
-        self.n_thr = len(act.chain.names)
-        self.n_beam = bottom.sonar.n
         constants = [L.plant.theta, *mrac._constants(), bottom.values_input(L.seabed)]
         # the same scenario again: its library, found without building the step (warm_key)
         key = warm_key(L.s, "survey", chunk)

@@ -177,9 +177,11 @@ _FAILED_THRUSTER = Schema("faults.failed_thrusters", {
 
 FAULTS = Schema("faults", {
     "failed_thrusters": list_of(_FAILED_THRUSTER, [], "thrusters that fail, with the time"),
-    "lateral_failure_time": number(None, "the lateral thruster fails at this time", unit="s", ge=0.0),
-    "lateral_mapping": choice(("own", "port_starboard"), "own",
-                              "port_starboard: the thesis sea-trial bug (lateral rpm from the port/starboard map)"),
+    "lateral_failure_time": number(None, "the lateral thruster(s) — those pushing along body y — fail at this time",
+                                   unit="s", ge=0.0),
+    "rpm_mapping": mapping(string(REQUIRED, "thruster name"), {},
+                           "thruster → the thruster whose rpm map drives it (the thesis sea-trial bug: "
+                           "{ lateral = \"port\" })"),
     "sonar_outages": list_of(vector(2, doc="[start, end]", unit="s", ge=0.0), [],
                              "intervals [start, end] in which every sonar beam returns nothing", unit="s"),
 }, doc="faults")
@@ -402,16 +404,17 @@ class FaultConfig:
     failures : tuple of (str, float)
         (thruster name, time s) pairs; from that time the thruster gives no force and the
         allocation (or NMPC) drops it.
-    lateral_mapping : str
-        ``"own"`` or ``"port_starboard"``: the thesis sea-trial bug, the lateral thruster's rpm computed
-        with the port/starboard coefficients (thesis §5.1.5).
+    rpm_mapping : dict
+        {thruster: thruster whose rpm map drives it}; empty: every thruster its own. The thesis sea-trial
+        bug (§5.1.5), the lateral thruster's rpm computed with the port/starboard coefficients, is
+        ``{"lateral": "port"}`` (scenarios/thesis_experiment_bug.toml): data, not a name in the code.
     sonar_outages : tuple of (float, float)
         Intervals [start, end), s, in which every sonar beam returns nothing (a failed altimeter
         board, a cable fault): what the supervisor's ``altitude_lost`` condition is for.
     """
 
     failures: tuple = ()
-    lateral_mapping: str = "own"
+    rpm_mapping: dict = field(default_factory=dict)
     sonar_outages: tuple = ()
 
     def sonar_out(self, t):
@@ -435,24 +438,35 @@ class FaultConfig:
                                  source, f"faults.failed_thrusters[{i}].name")
             failures.append((item["name"], item["time"]))
         if v["lateral_failure_time"] is not None:
-            failures.append(("lateral", v["lateral_failure_time"]))
+            from ..vessel.thrusters import lateral_thrusters
+
+            lateral = lateral_thrusters(params)
+            if not lateral:
+                raise InputError("the vessel has no lateral thruster (one pushing along body y): name the thrusters "
+                                 "in faults.failed_thrusters", source, "faults.lateral_failure_time")
+            failures.extend((params.thruster_names[i], v["lateral_failure_time"]) for i in lateral)
+        for name, other in v["rpm_mapping"].items():
+            for n in (name, other):
+                if n not in params.thruster_names:
+                    raise InputError(f"unknown thruster {n!r}; the model has {', '.join(params.thruster_names)}",
+                                     source, f"faults.rpm_mapping.{name}")
         outages = []
         for i, (a, b) in enumerate(v["sonar_outages"]):
             if b <= a:
                 raise InputError(f"the end {b:g} s must come after the start {a:g} s", source,
                                  f"faults.sonar_outages[{i}]")
             outages.append((float(a), float(b)))
-        return cls(failures=tuple(failures), lateral_mapping=v["lateral_mapping"], sonar_outages=tuple(outages))
+        return cls(failures=tuple(failures), rpm_mapping=dict(v["rpm_mapping"]), sonar_outages=tuple(outages))
 
     def to_dict(self) -> dict:
         """The ``[faults]`` table with every default filled in."""
         return FAULTS.dump({"failed_thrusters": [{"name": n, "time": t} for n, t in self.failures],
-                            "lateral_mapping": self.lateral_mapping,
+                            "rpm_mapping": dict(self.rpm_mapping),
                             "sonar_outages": [list(o) for o in self.sonar_outages]})
 
     def mapping(self) -> dict | None:
-        """The rpm mapping override for the thruster chain ({"lateral": "port"} for the bug), or None."""
-        return {"lateral": "port"} if self.lateral_mapping == "port_starboard" else None
+        """The rpm mapping override for the thruster chain (``rpm_mapping``), or None."""
+        return dict(self.rpm_mapping) or None
 
 
 @dataclass(frozen=True)

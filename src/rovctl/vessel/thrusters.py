@@ -57,6 +57,7 @@ from .params import Thruster, VesselParameters
 
 __all__ = [
     "thrust_configuration",
+    "lateral_thrusters",
     "force_bounds",
     "force_to_rpm",
     "rpm_to_force",
@@ -373,6 +374,12 @@ def first_sway_loss(params: VesselParameters, names) -> int | None:
         if sway_lost(T, mask):
             return k
     return None
+
+
+def lateral_thrusters(params: VesselParameters) -> list[int]:
+    """Indices of the thrusters pushing along the body y axis (|d_y| > 0.99): Minerva's lateral one; none on
+    a vessel whose horizontal thrusters are vectored (the BlueROV2's at 45°)."""
+    return [i for i, t in enumerate(params.thrusters) if abs(t.direction[1]) > 0.99]
 
 
 def vertical_thrusters(params: VesselParameters) -> list[int]:

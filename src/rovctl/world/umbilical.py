@@ -213,7 +213,7 @@ class UmbilicalConfig:
         (kBot·δ − cBot·ż)·d·l_node for a penetration δ. Omitted (the default), rovctl derives them
         so that the contact mode is critically damped with ω_c·time_step = :data:`SEABED_OMEGA_DT`
         (see :attr:`seabed_contact`); MoorDyn's own defaults (3e6, 3e5) make the contact of a light
-        cable 13× over-damped and unstable above ≈ 3e-4 s (docs/umbilical.md, "Seabed contact").
+        cable ≈ 18× over-damped and unstable above ≈ 1.6e-4 s (on the line's dry mass) (docs/umbilical.md, "Seabed contact").
     water_density, gravity : float
         Default 1025 kg/m³, 9.81 m/s².
     relative_current : bool
