@@ -141,10 +141,10 @@ def helix(duration: float = 900.0, dt: float = 0.1):
     a = -0.75 * math.pi + w_rate * t
     eta = np.column_stack([r * np.cos(a), r * np.sin(a), z0 + zdot * t, 0 * t, 0 * t, a])
     v_ned = np.column_stack([-r * w_rate * np.sin(a), r * w_rate * np.cos(a), np.full_like(t, zdot)])
+    from rovctl.vessel.model import rotations
+
     nu = np.zeros_like(eta)
-    nu[:, 0] = np.cos(a) * v_ned[:, 0] + np.sin(a) * v_ned[:, 1]
-    nu[:, 1] = -np.sin(a) * v_ned[:, 0] + np.cos(a) * v_ned[:, 1]
-    nu[:, 2] = v_ned[:, 2]
+    nu[:, 0:3] = np.einsum("nji,nj->ni", rotations(eta[:, 3:6]), v_ned)  # v_body = R(Θ)ᵀ v_ned, the model's R
     nu[:, 5] = w_rate
     return t, eta, nu
 
