@@ -13,8 +13,9 @@ them). Peers, in the same process, interleaved (peer, rovctl, peer, …) so both
   ``write_csv_python``, its plain-Python path (no orjson), timed on a tenth of the rows.
 
 Every writer writes through the same temp-file-and-rename, to a real file (fsync'd). Figures are
-medians of :data:`REPEATS`; ``round_trip_exact`` says whether ``read_csv_table`` gives the table
-back bit for bit. Nothing is asserted.
+wall-time medians of :data:`REPEATS` (``cpu_seconds``: the process's CPU time, all threads);
+``round_trip_exact`` says whether ``read_csv_table`` gives the table back bit for bit. Nothing is
+asserted.
 """
 
 from __future__ import annotations
@@ -53,10 +54,16 @@ def _savetxt(path: Path, columns, data, fmt: str) -> None:
         np.savetxt(fh, data, delimiter=",", fmt=fmt)
 
 
-def _timed(fn) -> float:
-    t0 = time.perf_counter()
+_CPU: dict = {}
+
+
+def _timed(fn, name: str | None = None) -> float:
+    t0, c0 = time.perf_counter(), time.process_time()
     fn()
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    if name is not None:
+        _CPU.setdefault(name, []).append(time.process_time() - c0)
+    return wall
 
 
 def run(repeats: int = REPEATS) -> dict:
@@ -67,13 +74,14 @@ def run(repeats: int = REPEATS) -> dict:
         "savetxt_17g": lambda p: _savetxt(p, columns, data, "%.17g"),
         "write_csv": lambda p: rio.write_csv(p, columns, data),
     }
+    _CPU.clear()
     times: dict[str, list[float]] = {k: [] for k in writers}
     sizes = {}
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(repeats):
             for name, write in writers.items():
                 path = Path(tmp) / f"{name}.csv"
-                times[name].append(_timed(lambda: write(path)))
+                times[name].append(_timed(lambda: write(path), name))
                 sizes[name] = path.stat().st_size
         _, back = rio.read_csv_table(Path(tmp) / "write_csv.csv")
         exact = bool(back.shape == data.shape and np.array_equal(back.view(np.int64), data.view(np.int64)))
@@ -93,14 +101,14 @@ def run(repeats: int = REPEATS) -> dict:
         "orjson": orjson is not None,
         "seconds": med,
         "all_seconds": times,
+        "cpu_seconds": {k: statistics.median(v) for k, v in _CPU.items()},
         "megabytes": {k: v / 1e6 for k, v in sizes.items()},
         "ns_per_value": {k: v / values * 1e9 for k, v in med.items()},
         "write_csv_python_path": {"rows": tenth.shape[0], "seconds": statistics.median(python_path),
                                   "ns_per_value": statistics.median(python_path) / tenth.size * 1e9},
         "round_trip_exact": exact,
         "savetxt_10g_worst_relative_error": worst_10g,
-        "speedup_write_csv_over": {"savetxt_10g": med["savetxt_10g"] / med["write_csv"],
-                                   "savetxt_17g": med["savetxt_17g"] / med["write_csv"]},
+        "speedup_write_csv_over": {k: med[k] / med["write_csv"] for k in med if k != "write_csv"},
     }
     out["goals"] = {"write_csv faster than savetxt %.10g": med["write_csv"] < med["savetxt_10g"],
                     "write_csv round-trips float64 exactly": exact}

@@ -233,10 +233,13 @@ def under_load(model, configs: dict, plant, dt: float, n_steps: int = N_STEPS) -
     ``controller.step`` and its CPU time (``time.thread_time``: this thread only, so time the
     scheduler gave to other processes on the same core is not counted) are recorded. On a machine
     shared with other jobs the wall figures include their preemptions; the CPU figures are the
-    controller's own cost. Goals: p99 ≤ 5 ms and median ≤ 1.0 ms.
+    controller's own cost. Goals: p99 ≤ 5 ms and median ≤ 1.0 ms. A name ending in ``_two_calls`` is
+    the same controller with the one-call compiled RTI switched off (the compiled preparation, then
+    CasADi's runtime QP interface), its peer: ``cpu_median_over_two_calls`` is their ratio.
     """
     import multiprocessing as mp
 
+    from rovctl.control import nmpc
     from rovctl.control.nmpc import NMPCController
 
     out: dict = {"how": "bench pinned to one core, a busy-loop process pinned to the other; wall = "
@@ -252,8 +255,12 @@ def under_load(model, configs: dict, plant, dt: float, n_steps: int = N_STEPS) -
         out["cores"] = {"bench": cores[0], "load": cores[1]}
     else:
         out["cores"] = "single core: no separate load process"
+    fused_solvers = nmpc.FUSED_QP_SOLVERS
     try:
         for name, cfg in configs.items():
+            # "_two_calls": the peer of the default, the compiled preparation and CasADi's runtime QP
+            # interface called one after the other (what every sample cost before the one-call RTI)
+            nmpc.FUSED_QP_SOLVERS = () if name.endswith("_two_calls") else fused_solvers
             ctrl = NMPCController(model, cfg).prepare()
             ref0 = moving_reference(0.0)
             x = np.concatenate([ref0.eta_d + np.array([0.5, -0.5, 0.3, 0.0, 0.0, 0.2]), np.zeros(6)])
@@ -271,14 +278,20 @@ def under_load(model, configs: dict, plant, dt: float, n_steps: int = N_STEPS) -
                 X.append(x.copy())
             run = {"t": np.arange(n_steps + 1) * dt, "X": np.array(X), "U": np.array(U)}
             c = _percentiles_ms(cpu)
-            out[name] = {"N": cfg.N, "wall": _percentiles_ms(wall), "cpu": c, "failures": fails,
+            out[name] = {"N": cfg.N, "one_call": ctrl._fused is not None, "wall": _percentiles_ms(wall), "cpu": c,
+                         "failures": fails,
                          "tracking_cost": tracking_cost(run, ctrl), "position_rms_m": position_rms(run),
                          "goals_cpu": {"p99_le_5_ms": c["p99_ms"] <= 5.0, "median_le_1_ms": c["median_ms"] <= 1.0}}
     finally:
+        nmpc.FUSED_QP_SOLVERS = fused_solvers
         if load is not None:
             load.terminate()
             load.join()
             os.sched_setaffinity(0, set(cores))
+    for name in configs:
+        peer = out.get(f"{name}_two_calls")
+        if peer and name in out:  # the same controller, one compiled call a sample vs two calls
+            out[name]["cpu_median_over_two_calls"] = out[name]["cpu"]["median_ms"] / peer["cpu"]["median_ms"]
     return out
 
 
@@ -315,7 +328,7 @@ def run() -> dict:
         t0 = time.perf_counter()
         ctrl = NMPCController(model, cfg)
         if cfg.compile:
-            ctrl._prep_function()  # compile (or load from the cache) before timing
+            ctrl.prepare()  # compile (or load from the cache) before timing
         build = time.perf_counter() - t0
         r = closed_loop(ctrl, plant, base.dt)
         runs[name] = r
@@ -337,6 +350,7 @@ def run() -> dict:
     if not only or "under_load" in only:
         out["under_load"] = under_load(model, {
             "rti_hpipm_compiled": variants["rti_hpipm_compiled"],
+            "rti_hpipm_compiled_two_calls": variants["rti_hpipm_compiled"],
             "rti_hpipm_compiled_N15": variants["rti_hpipm_compiled"].replace(N=15),
             "rti_hpipm_compiled_N10": variants["rti_hpipm_compiled"].replace(N=10),
         }, plant, base.dt)

@@ -8,8 +8,11 @@ repeats (peer, rovctl, peer, rovctl, …) so that both sides see the same load o
   under its depth and heading autopilots, forward Euler at 50 Hz, the log preallocated. PVS's own
   ``main.py`` case 9: z_d = 30 m, ψ_d = 50°, 1525 rpm, a 0.5 m/s current towards 170°, 10 000
   samples (200 s).
-* ``survey``: rovctl's default survey (``scenarios/survey.toml``), the loop's own timer
-  (``metrics["wall_time_s"]``) and the whole ``run()`` call; ratio against ``remus100_peer``.
+* ``survey``: rovctl's default survey (``scenarios/survey.toml``): the loop's own timer
+  (``metrics["loop_time_s"]``: the compiled chunks, the draws and the stops — ``real_time_factor``),
+  the run (``metrics["wall_time_s"]``: objects, loop, log and metrics, compile excluded —
+  ``real_time_factor_run``) and the whole ``run()`` call (``real_time_factor_call``); ratios against
+  ``remus100_peer``, whose loop is all it does.
 * ``mrac_peer``: the thesis MRAC (thesis (3.1)–(3.6), (3.10)) written in numpy on the Minerva
   thesis model, flying the thesis-simulation mission with the scenario's rates (controller and
   RK4 plant at 100 Hz), its log preallocated; timed over the mission's first
@@ -485,8 +488,9 @@ def _rovctl_run(path: Path, overrides: dict | None = None) -> dict:
     res = run(sc)
     call = time.perf_counter() - t0
     m = res.metrics
-    sim, loop = float(m["duration_s"]), float(m["wall_time_s"])
-    return {"simulated_s": sim, "loop_wall_s": loop, "call_wall_s": call, "real_time_factor": sim / loop,
+    sim, loop, wall = float(m["duration_s"]), float(m.get("loop_time_s", m["wall_time_s"])), float(m["wall_time_s"])
+    return {"simulated_s": sim, "loop_wall_s": loop, "run_wall_s": wall, "call_wall_s": call,
+            "real_time_factor": sim / loop, "real_time_factor_run": sim / wall,
             "real_time_factor_call": sim / call, "engine": m.get("engine"),
             "waypoints_reached": m.get("waypoints_reached"), "rms_position_error_m": m.get("rms_position_error_m")}
 
@@ -522,7 +526,8 @@ def run(repeats: int = REPEATS) -> dict:
         rows["mrac_peer_20hz"].append(mrac_loop(thesis, controller_dt=0.05, max_duration=MRAC_PEER_WINDOW_S))
         rows["thesis_simulation"].append(_rovctl_run(thesis))
     peer_keys = ("simulated_s", "wall_s", "real_time_factor")
-    own_keys = ("simulated_s", "loop_wall_s", "call_wall_s", "real_time_factor", "real_time_factor_call")
+    own_keys = ("simulated_s", "loop_wall_s", "run_wall_s", "call_wall_s", "real_time_factor",
+                "real_time_factor_run", "real_time_factor_call")
     out = {
         "remus100_peer": _summary(rows["remus100_peer"], peer_keys),
         "survey": _summary(rows["survey"], own_keys),
@@ -535,6 +540,7 @@ def run(repeats: int = REPEATS) -> dict:
                                 final_surge_m_s=float(last[-1, 6]))
     ratio = {
         "survey_loop_vs_remus100_peer": out["survey"]["real_time_factor"] / out["remus100_peer"]["real_time_factor"],
+        "survey_run_vs_remus100_peer": out["survey"]["real_time_factor_run"] / out["remus100_peer"]["real_time_factor"],
         "survey_call_vs_remus100_peer": out["survey"]["real_time_factor_call"] / out["remus100_peer"]["real_time_factor"],
         "thesis_loop_vs_mrac_peer": out["thesis_simulation"]["real_time_factor"] / out["mrac_peer"]["real_time_factor"],
         "thesis_call_vs_mrac_peer": out["thesis_simulation"]["real_time_factor_call"] / out["mrac_peer"]["real_time_factor"],

@@ -105,7 +105,7 @@ def test_the_same_scenario_again_loads_its_library_without_building_the_step(mon
     over = {"scenario": {"duration": 40.0}}
     sc = load_scenario(ROOT / "scenarios" / "survey.toml", overrides=over)
     first = run(sc, engine="compiled")
-    key = compiled.warm_key(sc, "survey", 100)
+    key = compiled.warm_key(sc, "survey", compiled.SurveyLoop.CHUNK)
     assert compiled._warm_path(compiled.SurveyLoop.NAME, key).is_file()
 
     def built(*args, **kwargs):
@@ -113,13 +113,13 @@ def test_the_same_scenario_again_loads_its_library_without_building_the_step(mon
 
     monkeypatch.setattr(compiled.SurveyLoop, "_build", built)
     again = load_scenario(ROOT / "scenarios" / "survey.toml", overrides=over)
-    assert compiled.warm_key(again, "survey", 100) == key
+    assert compiled.warm_key(again, "survey", compiled.SurveyLoop.CHUNK) == key
     second = run(again, engine="compiled")
     np.testing.assert_array_equal(first.data, second.data)
     # a structural change (another survey rectangle: other lines, another seabed grid) has another key
     other = load_scenario(ROOT / "scenarios" / "survey.toml",
                           overrides={**over, "survey": {"size": [24.0, 12.0]}})
-    assert compiled.warm_key(other, "survey", 100) != key
+    assert compiled.warm_key(other, "survey", compiled.SurveyLoop.CHUNK) != key
 
 
 # one change of each value field (compiled.SURVEY_VALUE_FIELDS) away from scenarios/survey.toml
@@ -155,9 +155,9 @@ def test_value_fields_change_the_step_s_values_not_its_graph():
     assert set(_VALUE_CHANGES) == set(compiled.SURVEY_VALUE_FIELDS)
     path = ROOT / "scenarios" / "survey.toml"
     base = load_scenario(path)
-    base_digest, base_key = _step_digest(base), compiled.warm_key(base, "survey", 100)
+    base_digest, base_key = _step_digest(base), compiled.warm_key(base, "survey", compiled.SurveyLoop.CHUNK)
     for field, over in _VALUE_CHANGES.items():
         changed = load_scenario(path, overrides=over)
-        assert compiled.warm_key(changed, "survey", 100) == base_key, field
+        assert compiled.warm_key(changed, "survey", compiled.SurveyLoop.CHUNK) == base_key, field
         assert _step_digest(changed) == base_digest, f"{field} changes the compiled step's graph"
     assert _step_digest(load_scenario(path, overrides={"survey": {"size": [24.0, 12.0]}})) != base_digest

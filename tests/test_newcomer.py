@@ -341,8 +341,10 @@ def test_progress_bar_total_is_the_planned_mission(thesis_cold):
     first_total = seen[0][1]
     assert first_total == round(planned) and first_total < s.duration
     flown = result.metrics["duration_s"]
-    late = [n / total for n, total in seen[:-1] if n >= planned]
-    assert late and min(late) >= 1 / 1.05 - 1e-9  # grows 5 % at a time past the plan
+    late = [(n, total) for n, total in seen[:-1] if n >= planned]
+    # grows 5 % at a time past the plan, to whole seconds: the total is at most 1.05 × the seconds flown,
+    # rounded (so the bar shows ≥ 1/1.05 of it less at most half a second: 870 of 914 s, 95.19 %)
+    assert late and all(total <= 1.05 * n + 0.5 for n, total in late)
     tag, n, total, t_end = seen[-1]
     assert tag == "close" and n == total == round(flown)  # 100 % when the mission ends
 

@@ -512,31 +512,39 @@ def allocation_step_function(T, u_min, u_max, weights, dof_weights, method: str 
     big = ca.mmax(ca.fabs(tau))
     is_beyond = big > beyond
     tau_s = ca.if_else(is_beyond, tau * (beyond / big), tau)  # see BEYOND_REACH
-    if method == "thesis":
-        G = np.asarray(thesis_gain, float).reshape(n, 4)
-        u_lin = ca.mtimes(ca.DM(G), tau_s[list(REDUCED_DOFS)])
-    else:
+    idx = sum(ca.if_else(off[i], float(2 ** i), 0.0) for i in range(n))  # the failure set, Σ 2^i over the failed
+
+    def linear(tau_s, off, idx):  # the closed-form allocation of tau_s (thesis gain or T_w⁺ of the failure set)
+        if method == "thesis":
+            G = np.asarray(thesis_gain, float).reshape(n, 4)
+            return ca.mtimes(ca.DM(G), tau_s[list(REDUCED_DOFS)])
         table = _failure_table(T, w, qd)
         if table is None:  # too many thrusters for a table: the all-working inverse, failed columns zeroed
-            u_lin = ca.if_else(off, 0.0, ca.mtimes(ca.DM(weighted_pseudo_inverse(T, w, qd)), tau_s))
-        else:
-            idx = sum(ca.if_else(off[i], float(2 ** i), 0.0) for i in range(n))
-            u_lin = ca.DM.zeros(n)
-            for k, Gk in enumerate(table):
-                u_lin = u_lin + ca.if_else(idx == k, ca.mtimes(ca.DM(Gk), tau_s), ca.DM.zeros(n))
-    u_clip = ca.fmin(ca.fmax(u_lin, lo), hi)
+            return ca.if_else(off, 0.0, ca.mtimes(ca.DM(weighted_pseudo_inverse(T, w, qd)), tau_s))
+        u_lin = ca.DM.zeros(n)
+        for k, Gk in enumerate(table):
+            u_lin = u_lin + ca.if_else(idx == k, ca.mtimes(ca.DM(Gk), tau_s), ca.DM.zeros(n))
+        return u_lin
+
+    u_clip = ca.fmin(ca.fmax(linear(tau_s, off, idx), lo), hi)
     # the QP is solved in units of σ = the largest of |τ|, the bounds and 1 (N): every variable and
     # datum divided by σ leaves the minimiser the same (scaled), and keeps qrqp's gradients O(√q)
     # whatever the demand — its dual tolerance is absolute (see the slack scaling below)
     sigma = ca.fmax(1.0, ca.fmax(ca.mmax(ca.fabs(tau_s)), ca.fmax(ca.mmax(ca.fabs(lo)), ca.mmax(ca.fabs(hi)))))
-    prep = ca.Function(f"{name}_prepare", [tau, u_prev, failed, du_max],
-                       [tau_s, lo, hi, u_clip, ca.if_else(is_beyond, 1.0, 0.0), sigma])
-
+    opts = {"cse": True}
     if method != "qp":
+        prep = ca.Function(f"{name}_prepare", [tau, u_prev, failed, du_max],
+                           [tau_s, lo, hi, u_clip, ca.if_else(is_beyond, 1.0, 0.0), sigma], opts)
         flag0 = ca.SX(0.0)
         _, _, _, u_c, bey, _ = prep(tau, u_prev, failed, du_max)
         return ca.Function(name, [tau, u_prev, failed, du_max], [u_c, flag0, flag0, bey],
                            [a for a, _, _ in ALLOCATION_INPUTS], [a for a, _, _ in ALLOCATION_OUTPUTS])
+    # the QP's data of this call; the closed-form fallback is its own Function, evaluated only where the QP runs
+    prep = ca.Function(f"{name}_prepare", [tau, u_prev, failed, du_max],
+                       [tau_s, lo, hi, ca.if_else(is_beyond, 1.0, 0.0), sigma, idx], opts)
+    lo_s, hi_s, tau_ss, idx_s = ca.SX.sym("lo", n), ca.SX.sym("hi", n), ca.SX.sym("tau_s", 6), ca.SX.sym("index")
+    fallback = ca.Function(f"{name}_fallback", [tau_ss, lo_s, hi_s, failed, idx_s],
+                           [ca.fmin(ca.fmax(linear(tau_ss, off, idx_s), lo_s), hi_s)], opts)
 
     # ---- the QP through ca.conic (qrqp) ----
     # The slack is solved for in the scaled variable s' = √q·s, so that sᵀQs = s'ᵀ diag(dof) s' and
@@ -555,7 +563,7 @@ def allocation_step_function(T, u_min, u_max, weights, dof_weights, method: str 
     z = ca.SX.sym("z", n + 6)
     lam_a = ca.SX.sym("lam_a", 6)
     lam_x = ca.SX.sym("lam_x", n + 6)
-    lo_s, hi_s, tau_ss, u_fb = ca.SX.sym("lo", n), ca.SX.sym("hi", n), ca.SX.sym("tau_s", 6), ca.SX.sym("u_fb", n)
+    u_fb = ca.SX.sym("u_fb", n)
     sig = ca.SX.sym("sigma")
     lo_h, hi_h, tau_h = lo_s / sig, hi_s / sig, tau_ss / sig
     u_h = z[:n]
@@ -572,24 +580,39 @@ def allocation_step_function(T, u_min, u_max, weights, dof_weights, method: str 
     ok = residual <= KKT_TOL  # False for NaN too
     u_out = ca.if_else(ok, ca.fmin(ca.fmax(sig * u_h, lo_s), hi_s), u_fb)  # exactly within the bounds
     accept = ca.Function(f"{name}_accept", [z, lam_a, lam_x, lo_s, hi_s, tau_ss, u_fb, sig],
-                         [u_out, ca.if_else(ok, 0.0, 1.0), residual])
+                         [u_out, ca.if_else(ok, 0.0, 1.0), residual], opts)
+
+    # the QP branch as a Function of this call's data (a Switch branch then receives them, computed once)
+    tau_b, lo_b, hi_b, sig_b, idx_b = (ca.MX.sym(k, m) for k, m in (("tau_s", 6), ("lo", n), ("hi", n), ("sigma", 1),
+                                                                    ("index", 1)))
+    failed_b = ca.MX.sym("failed", n)
+    inf6 = ca.DM.inf(6)
+    sol = solver(h=H, a=A, g=ca.DM.zeros(n + 6), lba=tau_b / sig_b, uba=tau_b / sig_b,
+                 lbx=ca.vertcat(lo_b / sig_b, -inf6), ubx=ca.vertcat(hi_b / sig_b, inf6))
+    u_b, fb_b, res_b = accept(sol["x"], sol["lam_a"], sol["lam_x"], lo_b, hi_b, tau_b,
+                              fallback(tau_b, lo_b, hi_b, failed_b, idx_b), sig_b)
+    qp_args = [tau_b, lo_b, hi_b, sig_b, failed_b, idx_b]
+    qp_branch = ca.Function(f"{name}_qp_branch", qp_args, [ca.vertcat(u_b, fb_b, res_b)])
 
     tau_m, u_prev_m, failed_m, du_m = (ca.MX.sym(a, int(sh) if sh != "n" else n) for a, sh, _ in ALLOCATION_INPUTS)
-    tau_s_m, lo_m, hi_m, u_fb_m, bey_m, sig_m = prep(tau_m, u_prev_m, failed_m, du_m)
-    inf6 = ca.DM.inf(6)
-    sol = solver(h=H, a=A, g=ca.DM.zeros(n + 6), lba=tau_s_m / sig_m, uba=tau_s_m / sig_m,
-                 lbx=ca.vertcat(lo_m / sig_m, -inf6), ubx=ca.vertcat(hi_m / sig_m, inf6))
-    u_m, fb_m, res_m = accept(sol["x"], sol["lam_a"], sol["lam_x"], lo_m, hi_m, tau_s_m, u_fb_m, sig_m)
+    tau_s_m, lo_m, hi_m, bey_m, sig_m, idx_m = prep(tau_m, u_prev_m, failed_m, du_m)
+    args_m = [tau_s_m, lo_m, hi_m, sig_m, failed_m, idx_m]
     # Most demands leave every thruster inside its box: then the minimiser without the bounds is the QP's
     # minimiser (the problem is convex), known in closed form per failure set; qrqp runs only when a bound
-    # binds (a short-circuit conditional: its C is not executed otherwise).
+    # binds (a Switch: only the branch taken is executed, on this call's data computed once above).
     unc = _unconstrained_table(T, w, qd)
-    if unc is not None:
-        idx_m = sum(ca.if_else(failed_m[i] > 0.5, float(2 ** i), 0.0) for i in range(n))
-        # one short-circuit switch on the failure set: only its own K τ is evaluated (not 2ⁿ of them)
-        u_unc = ca.conditional(idx_m, [ca.mtimes(ca.DM(Kk), tau_s_m) for Kk in unc], ca.DM.zeros(n), True)
+    if unc is None:
+        solved = qp_branch(*args_m)
+        u_m, fb_m, res_m = solved[0:n], solved[n], solved[n + 1]
+    else:
+        # one switch on the failure set: only its own K τ is evaluated (not 2ⁿ of them)
+        cases = [ca.Function(f"{name}_unconstrained_{k}", [tau_b], [ca.mtimes(ca.DM(Kk), tau_b)])
+                 for k, Kk in enumerate(unc)]
+        zero = ca.Function(f"{name}_unconstrained_none", [tau_b], [ca.DM.zeros(n)])
+        u_unc = ca.Function.conditional(f"{name}_unconstrained", cases, zero)(idx_m, tau_s_m)
         inside = ca.logic_and(ca.mmin(u_unc - lo_m) >= 0, ca.mmin(hi_m - u_unc) >= 0)
-        solved = ca.if_else(inside, ca.vertcat(ca.DM.zeros(n + 2)), ca.vertcat(u_m, fb_m, res_m), True)
+        skip = ca.Function(f"{name}_qp_skipped", qp_args, [ca.DM.zeros(n + 2)])
+        solved = ca.Function.if_else(f"{name}_qp_if_bound_binds", skip, qp_branch)(inside, *args_m)
         u_m = ca.if_else(inside, u_unc, solved[0:n])
         fb_m = ca.if_else(inside, 0.0, solved[n])
         res_m = ca.if_else(inside, 0.0, solved[n + 1])

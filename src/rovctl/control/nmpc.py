@@ -74,8 +74,10 @@ Solvers
     linearise-and-solve step (a full-step Gauss–Newton SQP). After a failed solve the next
     linearisation is along a simulation of the shifted inputs from the measured state, not along
     the (possibly unconverged) shifted states. QP solvers: HPIPM (default) or any
-    ``ca.conic`` plugin (``osqp``, ``qpoases``, ``qrqp``). The preparation function can be
-    compiled to C (cached by a hash of its code in ``rovctl.vessel.codegen.cache_dir()``).
+    ``ca.conic`` plugin (``osqp``, ``qpoases``, ``qrqp``). With ``compile = true`` the sample is
+    compiled to C (cached by a hash of its code in ``rovctl.vessel.codegen.cache_dir()``): with HPIPM
+    the estimator, the preparation and the QP are one C call (:meth:`NMPCController._rti_function`,
+    linked against the HPIPM in CasADi's wheel), otherwise the preparation alone.
 ``"ipopt"``
     The same NLP solved by IPOPT to convergence (the reference).
 ``"sqp"``
@@ -121,6 +123,9 @@ def _hpipm_options(tol: float) -> dict:
     return {"mode": "speed", "iter_max": 100, "res_g_max": tol, "res_b_max": tol, "res_d_max": tol,
             "res_m_max": tol}
 QP_SOLVERS = ("hpipm", "osqp", "qpoases", "qrqp")
+#: QP solvers whose compiled RTI is one C call per sample (estimator, preparation and QP); the others
+#: call the compiled preparation and CasADi's QP interface one after the other
+FUSED_QP_SOLVERS = ("hpipm",)
 #: names of the DOFs of the disturbance estimate, in τ order
 DOF_NAMES = ("X", "Y", "Z", "K", "M", "N")
 #: weights of the DOFs X, Y, Z, K, M, N in the least-squares thrust target u_r = T_W⁺ (τ_ff − d̂)
@@ -178,7 +183,9 @@ class NMPCConfig:
         Tolerance of the QP solver on its residuals (HPIPM: stationarity, equality, inequality,
         complementarity), in the cost's own units (see the module docstring).
     compile : bool
-        Compile the RTI preparation function to C (cached).
+        Compile the real-time iteration to C (cached). With HPIPM the disturbance estimator, the
+        preparation and the QP are one compiled call per sample (:meth:`NMPCController._rti_function`);
+        with the other QP solvers the preparation is compiled and the QP goes through CasADi.
     rate_limit : None, "vessel" or tuple of 5 float
         Thruster rate limits ρ, N/s: none, the vessel file's ``rate_limit`` per thruster, or given.
     disturbance : {"force", "none"}
@@ -295,7 +302,8 @@ NMPC_SCHEMA = Schema("", {
         "max_iter": integer(None, "iterations per sample (default: 1 for rti/sqp, 500 for ipopt)", ge=1),
         "tol": number(1e-8, "IPOPT / sqpmethod tolerance", gt=0.0),
         "qp_tol": number(1e-6, "QP residual tolerance (relative)", gt=0.0),
-        "compile": boolean(False, "compile the RTI preparation to C (cached)"),
+        "compile": boolean(False, "compile the real-time iteration to C, cached (with hpipm: estimator, "
+                                  "preparation and QP in one call per sample)"),
     }, doc="solver"), flatten=True),
     "constraints": table(Schema("constraints", {
         "rate_limit": Field("any", None, 'thruster rate limits: "none", "vessel" or 5 positive numbers',
@@ -470,9 +478,11 @@ class NMPCController:
     info : dict
         After each step: ``solve_time_s``, ``status``, ``iterations``, ``failed``, ``at_bound``
         (healthy thrusters whose u_0 is within 1e-3 N of a bound), ``cost`` (J at the returned
-        solution), ``qp_iterations`` (inner QP-solver iterations of "rti"), and for "rti" the
+        solution), ``qp_iterations`` (inner QP-solver iterations of "rti"; 0 from the compiled
+        real-time iteration, whose C does not report them), and for "rti" the
         split of the time into ``preparation_time_s`` (linearisation along the shifted trajectory)
-        and ``feedback_time_s`` (the QP); ``solve_time_s`` is the whole ``step``.
+        and ``feedback_time_s`` (the QP; with the one-call compiled RTI the whole call, and the
+        preparation NaN); ``solve_time_s`` is the whole ``step``.
     thruster_names : tuple of str
     u_min, u_max : ndarray, shape (5,)
         Current force bounds, N.
@@ -543,10 +553,11 @@ class NMPCController:
         self.reset()
 
     def prepare(self) -> "NMPCController":
-        """Build the solver now (compile the RTI preparation, create the QP / NLP solver), so that
+        """Build the solver now (compile the real-time iteration, create the QP / NLP solver), so that
         the first :meth:`step` is not charged with it. Returns self."""
         if self.config.solver == "rti":
-            self._prep_function()
+            if self._fused_rti() is None:
+                self._prep_function()
             self._qp()
         elif self.config.solver in ("ipopt", "sqp"):
             self._nlp_solver()
@@ -659,7 +670,11 @@ class NMPCController:
         if x.size != 12:
             raise InputError(f"state must have 12 entries, got {x.size}", key="x")
         shift = self._steps_since(t)
-        self._estimate_disturbance(shift, x)
+        fused = self._fused_rti() is not None and not self._reinitialise
+        # the compiled real-time iteration estimates d̂ inside its one call; otherwise it is done here
+        self._fused_alpha = self._alpha if fused and self._estimation_applies(shift, x) else 0.0
+        if not fused:
+            self._estimate_disturbance(shift, x)
         w_guess = self._shifted(shift, x)
         if self._reinitialise and np.all(np.isfinite(x)):
             # after a failed solve the shifted states may be far off (an unconverged QP): linearise
@@ -678,6 +693,8 @@ class NMPCController:
             failed = False
         except (_SolveFailure, RuntimeError) as exc:
             failed = True
+            if self._fused_alpha > 0:
+                self._estimate_disturbance(shift, x)  # the compiled call did not return its d̂
             status = f"failed: {exc}".splitlines()[0][:200]
             self.n_failures += 1
             _LOG.warning("NMPC solve failed at t = %.3f s (%s); applying the shifted previous solution", t, status)
@@ -710,11 +727,15 @@ class NMPCController:
         }
         return u
 
+    def _estimation_applies(self, shift: int, x) -> bool:
+        """Whether the own estimator updates d̂ at this sample: a regular period since the last solve."""
+        if self.config.disturbance != "force" or self._external_disturbance:
+            return False
+        return shift == 1 and self._x_prev is not None and bool(np.all(np.isfinite(x)))
+
     def _estimate_disturbance(self, shift: int, x) -> None:
         """d̂ from the one-step prediction error (:func:`disturbance_step_function`), once per period."""
-        if self.config.disturbance != "force" or self._external_disturbance:
-            return
-        if shift != 1 or self._x_prev is None or not np.all(np.isfinite(x)):
+        if not self._estimation_applies(shift, x):
             return  # no regular period since the last solve: nothing to compare with
         d = np.array(self._estimator(self.disturbance, self._x_prev, self.u_prev, x, self._alpha)).ravel()
         if np.all(np.isfinite(d)):
@@ -826,6 +847,8 @@ class NMPCController:
                                      ["w", "p"], ["H", "grad", "A", "g", "J"])
         self._prep = None
         self._solver = None
+        self._fused = None
+        self._fused_alpha = 0.0
         if self.config.solver == "rti":
             self._qp()
         else:
@@ -1066,7 +1089,78 @@ class NMPCController:
             self._solver = ca.conic("nmpc_qp", name, qp, opts)
         return self._solver
 
+    def _fused_rti(self):
+        """The compiled real-time iteration (:meth:`_rti_function` in C), or None where it does not
+        apply: ``solver = "rti"`` with ``compile = true`` and a QP solver with a C code path."""
+        cfg = self.config
+        if not (cfg.solver == "rti" and cfg.compile and cfg.qp_solver in FUSED_QP_SOLVERS):
+            return None
+        if self._fused is None:
+            from ..vessel.codegen import compile_with_solver
+
+            self._fused = compile_with_solver(self._rti_function(), cfg.qp_solver, name="nmpc_rti")
+        return self._fused
+
+    def _rti_function(self) -> ca.Function:
+        """One real-time iteration as one Function — estimator, preparation and feedback:
+
+        ``nmpc_rti(w̄, p, lbx, ubx, x_prev, u_prev, alpha) -> (w, J, d̂, λ_x, λ_g)``::
+
+            d̂ = nmpc_disturbance(p.d, x_prev, u_prev, p.x, alpha)  if alpha > 0 and finite, else p.d
+            (H, ∇J, A, g, J̄) = nmpc_prep(w̄, p with d̂)                the linearisation along w̄
+            Δ = QP(H, ∇J, A, lbg − g ≤ A Δ ≤ ubg − g, lbx − w̄ ≤ Δ ≤ ubx − w̄)
+            w = w̄ + Δ,   J = J̄ + the QP's objective
+
+        the same Functions the Python path calls one by one (:meth:`_estimate_disturbance`,
+        :meth:`_solve_rti`), composed, so the two agree to rounding (tests/test_nmpc.py). Compiled with
+        the QP solver's own C (``rovctl.vessel.codegen.compile_with_solver``), one call per sample
+        costs the arithmetic alone: no CasADi runtime set-up, no sparse matrices through Python.
+        """
+        L = self.L
+        w, p = ca.MX.sym("w", L.nw), ca.MX.sym("p", self._np)
+        lbx, ubx = ca.MX.sym("lbx", L.nw), ca.MX.sym("ubx", L.nw)
+        x_prev, u_prev, alpha = ca.MX.sym("x_prev", 12), ca.MX.sym("u_prev", self.nu), ca.MX.sym("alpha")
+        sd = self._pslices["d"]
+        d0 = p[sd]
+        d1 = self._estimator(d0, x_prev, u_prev, p[0:12], alpha)
+        ok = ca.logic_and(alpha > 0, ca.sum1(ca.fabs(d1) < np.inf) == 6)
+        d = ca.if_else(ok, d1, d0, True)
+        p_d = ca.vertcat(p[0:sd.start], d, p[sd.stop:])
+        H, grad, A, g, Jbar = self._prep_sym(w, p_d)
+        sol = self._qp()(h=H, g=grad, a=A, lba=self._lbg - g, uba=self._ubg - g, lbx=lbx - w, ubx=ubx - w)
+        return ca.Function("nmpc_rti", [w, p, lbx, ubx, x_prev, u_prev, alpha],
+                           [w + sol["x"], Jbar + sol["cost"], d, sol["lam_x"], sol["lam_a"]],
+                           ["w", "p", "lbx", "ubx", "x_prev", "u_prev", "alpha"], ["w_next", "cost", "d", "lam_x", "lam_g"])
+
+    def _solve_rti_fused(self, w_guess, par, lbx, ubx):
+        """:meth:`_solve_rti` through the compiled :meth:`_rti_function`: one C call per iteration."""
+        fused = self._fused_rti()
+        w, cost = w_guess, float("nan")
+        x_prev = self._x_prev if self._x_prev is not None else np.zeros(12)
+        alpha = self._fused_alpha
+        self._phase_times[0] = float("nan")  # one call: no separate preparation time
+        for _ in range(self.config.iterations):
+            t0 = time.perf_counter()
+            try:
+                w_next, c, d, _, _ = fused(w, par, lbx, ubx, x_prev, self.u_prev, alpha)
+            except RuntimeError:
+                raise _SolveFailure(f"{self.config.qp_solver}: the compiled QP did not converge") from None
+            self._phase_times[1] += time.perf_counter() - t0
+            w = w_next.ravel().copy()
+            cost = float(c.ravel()[0])
+            if alpha > 0:
+                self.disturbance = d.ravel().copy()
+                par = par.copy()
+                par[self._pslices["d"]] = self.disturbance
+                alpha = self._fused_alpha = 0.0  # once per sample
+            if not np.all(np.isfinite(w)):
+                raise _SolveFailure(f"{self.config.qp_solver} returned non-finite numbers")
+        self._fused_alpha = 0.0
+        return w, f"{self.config.qp_solver}: compiled", self.config.iterations, cost
+
     def _solve_rti(self, w_guess, par, lbx, ubx):
+        if self._fused_rti() is not None:
+            return self._solve_rti_fused(w_guess, par, lbx, ubx)
         prep = self._prep_function()
         solver = self._qp()
         w = w_guess

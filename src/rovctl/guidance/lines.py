@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -63,9 +64,13 @@ def _segment(ax, ay, bx, by, line, is_line, turn=False) -> _Segment:
     return _Segment(ax, ay, L, dx / L, dy / L, math.atan2(dy, dx), line, is_line, turn)
 
 
+@functools.lru_cache(maxsize=8)
 def _heading_step_fraction(omega: float, zeta: float) -> tuple[np.ndarray, float]:
     """Unit step response f(t) of the heading reference model (4.1) from rest, sampled exactly
-    (the model's own ZOH discretisation) until it has settled; returns (f, sample time)."""
+    (the model's own ZOH discretisation) until it has settled; returns (f, sample time).
+
+    Computed once per (ω, ζ) in a process (read-only): every survey plans its lines and wheel-over
+    points with it, twice per run (guidance and shadow ILOS), and a campaign's runs share it."""
     dt = 0.02 / omega
     slowest = omega * (zeta - math.sqrt(zeta * zeta - 1.0)) if zeta > 1.0 else zeta * omega
     n = int(math.ceil(40.0 / slowest / dt)) + 1  # e^(−40): settled to round-off
@@ -74,6 +79,7 @@ def _heading_step_fraction(omega: float, zeta: float) -> tuple[np.ndarray, float
     f[0] = 0.0
     for k in range(1, n):
         f[k] = m.step(dt, 1.0)[0]
+    f.setflags(write=False)
     return f, dt
 
 

@@ -5,9 +5,10 @@ Every law of the loop is one named CasADi Function (:mod:`rovctl.stepping`): the
 (:func:`rovctl.control.mrac.mrac_step_function`), the plant's RK4 period (:class:`rovctl.vessel.plant.Plant`),
 and for surveys the bottom following, the allocation, the thruster chain, the current and the supervisor.
 This module builds the runtime objects exactly as the Python engine does, takes their Functions and
-initial states, and composes them symbolically in the order the Python engine calls them; ``mapaccum``
-chains that period step over chunks of samples and :class:`ChunkedLoop` compiles the chunk to C once
-(cached by the digest of the step itself). Nothing here re-implements a law, so the engines agree to
+initial states, and composes them symbolically in the order the Python engine calls them; a chunk of
+samples is a chain of calls of that period step (the run's constants — θ, M(θ)⁻¹, gains, the seabed —
+passed by reference) and :class:`ChunkedLoop` compiles the chunk to C once (cached by the digest of the
+step itself). Nothing here re-implements a law, so the engines agree to
 rounding (``tests/test_engines.py``: 1e-9 over every shipped scenario both run, whole missions).
 
 :func:`rovctl.mission.simulate.run` chooses this engine automatically where it applies (:func:`eligible`);
@@ -84,18 +85,21 @@ def thesis_step_function(guidance_fn: ca.Function, mrac_fn: ca.Function, plant_f
                           waypoint_reached: int) -> ca.Function:
     """One controller period of the thesis-simulation family (waypoints, MRAC on the true state, τ limits).
 
-    ``thesis_step(z, u, theta_true[nθp], gains[24], gamma[nθ], dead_zone, sigma, theta_0[nθ],
-    theta_min[nθ], theta_max[nθ], dt, tau_max[6]) -> (z_next, row)`` with z = (plant state x (12,),
+    ``thesis_step(z, u, theta_true[nθp], plant_mass_inverse[6×6], gains[24], gamma[nθ], dead_zone, sigma,
+    theta_0[nθ], theta_min[nθ], theta_max[nθ], dt, tau_max[6]) -> (z_next, row)`` with z = (plant state x (12,),
     guidance state (ng,), θ̂ (nθ,)) and ``u`` an unused (1,) input (no draws in this family). The order is
     the Python engine's: guidance on the state, MRAC, τ clipped per DOF, the plant over the period. ``row``
     = (x, η_d, ν_d, τ applied, θ̂ used, waypoint, τ commanded, done, waypoints reached). ``mrac_fn`` is the
-    controller's own law (:attr:`rovctl.control.mrac.MRAC.function`, its options built in), never rebuilt here.
+    controller's own law (:attr:`rovctl.control.mrac.MRAC.function`, its options built in), never rebuilt here;
+    ``plant_fn`` is the plant's :attr:`~rovctl.vessel.plant.Plant.period_function` (M(θ)⁻¹ an input: the
+    run's constant, computed once by the plant object, not once per sample).
     """
     nth = mrac_fn.size1_in(5)  # θ̂
     ng = guidance_fn.nnz_in(0)
     z = ca.MX.sym("z", 12 + ng + nth)
     u = ca.MX.sym("u", 1)
     th_true = ca.MX.sym("theta_true", plant_fn.sparsity_in(2))
+    m_inv = ca.MX.sym("plant_mass_inverse", plant_fn.sparsity_in(5))
     consts = [ca.MX.sym("gains", 24), ca.MX.sym("gamma", nth), ca.MX.sym("dead_zone"), ca.MX.sym("sigma"),
               ca.MX.sym("theta_0", nth), ca.MX.sym("theta_min", nth), ca.MX.sym("theta_max", nth), ca.MX.sym("dt")]
     tau_max = ca.MX.sym("tau_max", 6)
@@ -104,11 +108,11 @@ def thesis_step_function(guidance_fn: ca.Function, mrac_fn: ca.Function, plant_f
     eta_d, eta_dot_d, eta_ddot_d, nu_d = ref[0:6], ref[6:12], ref[12:18], ref[18:24]
     tau, th_next, _, _ = mrac_fn(x, eta_d, eta_dot_d, eta_ddot_d, nu_d, th, 0, *consts)
     tau_applied = ca.fmin(ca.fmax(tau, -tau_max), tau_max)
-    x_next = plant_fn(x, tau_applied, th_true, ca.DM.zeros(3), ca.DM.zeros(6))
+    x_next = plant_fn(x, tau_applied, th_true, ca.DM.zeros(3), ca.DM.zeros(6), m_inv)
     row = ca.vertcat(x, eta_d, nu_d, tau_applied, th, ref[24], tau, ref[27], g_next[waypoint_reached])
-    names = ["z", "u", "theta_true", "gains", "gamma", "dead_zone", "sigma", "theta_0", "theta_min", "theta_max",
+    names = ["z", "u", "theta_true", "plant_mass_inverse", "gains", "gamma", "dead_zone", "sigma", "theta_0", "theta_min", "theta_max",
              "dt", "tau_max"]
-    return ca.Function("thesis_step", [z, u, th_true, *consts, tau_max], [ca.vertcat(x_next, g_next, th_next), row],
+    return ca.Function("thesis_step", [z, u, th_true, m_inv, *consts, tau_max], [ca.vertcat(x_next, g_next, th_next), row],
                        names, ["z_next", "row"])
 
 
@@ -128,24 +132,27 @@ class ThesisLoop:
     dt : float
         Controller period, s.
     chunk : int
-        Samples per compiled call.
+        Samples per compiled call: a chain of that many calls of the step (:class:`ChunkedLoop`,
+        ``shared=True``: the constants by reference; a ``mapaccum`` would copy them for every sample).
     """
 
     NAME = "rovctl_thesis_loop"
 
-    def __init__(self, guidance, mrac: MRAC, plant, tau_max, dt: float, chunk: int = 2000, scenario=None):
+    def __init__(self, guidance, mrac: MRAC, plant, tau_max, dt: float, chunk: int = 500, scenario=None):
         from ..guidance.waypoint import WAYPOINT_STATE
 
-        constants = [plant.theta, *mrac._constants(), tau_max]
+        constants = [plant.theta, plant.mass_inverse, *mrac._constants(), tau_max]
         # the same scenario again (``scenario`` given): its library, found without building the step
         path = _warm_path(self.NAME, warm_key(scenario, "thesis", chunk)) if scenario is not None else None
         record = json.loads(path.read_text()) if path is not None and path.exists() else None
         self.loop = ChunkedLoop.load(record, constants) if record is not None else None
         if self.loop is None:
             gfn = guidance.prepare(dt)
-            # every part is SX: one SX step, as one straight-line C function (no calls between the laws)
-            step = thesis_step_function(gfn, mrac.function, plant.function, WAYPOINT_STATE.index("reached")).expand()
-            self.loop = ChunkedLoop(self.NAME, step, constants, chunk)
+            # every part is SX: one SX step, as one straight-line C function (no calls between the laws; the
+            # compiler shares the trigonometry of the pose between them)
+            step = thesis_step_function(gfn, mrac.function, plant.period_function,
+                                        WAYPOINT_STATE.index("reached")).expand()
+            self.loop = ChunkedLoop(self.NAME, step, constants, chunk, shared=True)
             if path is not None:
                 write_text(path, json.dumps(self.loop.record()))
         self.z = np.concatenate([plant.x, guidance.state, mrac.theta_hat])
@@ -153,10 +160,11 @@ class ThesisLoop:
             raise RuntimeError(f"the thesis loop's state has {self.z.size} entries, its library {self.loop.n_z}")
         self.n_theta = mrac.model.n_theta
         self.chunk = self.loop.chunk
+        self._u = np.zeros((1, self.chunk))
 
     def run_chunk(self) -> np.ndarray:
         """Advance ``chunk`` samples; return their rows (chunk × n_row)."""
-        self.z, rows = self.loop.run_chunk(self.z, np.zeros((1, self.chunk)))
+        self.z, rows = self.loop.run_chunk(self.z, self._u)
         return rows
 
 
@@ -272,12 +280,16 @@ class SurveyLoop:
     """
 
     NAME = "rovctl_survey_loop"
+    #: samples per compiled call (a chain of that many step calls): 400 keeps the Python between the calls
+    #: (the draws, the stops, the inputs) under a fifth of the loop's time on the default survey
+    CHUNK = 400
 
-    def __init__(self, L, chunk: int = 100):
+    def __init__(self, L, chunk: int | None = None):
+        chunk = self.CHUNK if chunk is None else int(chunk)
         self.L = L
         self.dt = L.dt
         mrac, act, bottom, sup = L.controller, L.act, L.bottom, L.supervisor
-        constants = [L.plant.theta, *mrac._constants(), bottom.values_input(L.seabed)]
+        constants = [L.plant.theta, L.plant.mass_inverse, *mrac._constants(), bottom.values_input(L.seabed)]
         # the same scenario again: its library, found without building the step (warm_key)
         key = warm_key(L.s, "survey", chunk)
         path = _warm_path(self.NAME, key)
@@ -303,7 +315,7 @@ class SurveyLoop:
         self.loop = ChunkedLoop(self.NAME, step, constants, chunk, shared=True)
 
     def compose(self, L) -> ca.Function:
-        """The period step ``survey_step(z, u, theta_true, gains, …, seabed) -> (z_next, row)`` of the
+        """The period step ``survey_step(z, u, theta_true, plant_mass_inverse, gains, …, seabed) -> (z_next, row)`` of the
         runtime objects ``L``, its layouts in ``Z``, ``U`` and ``R`` (nothing compiled)."""
         s, dt = L.s, L.dt
         mrac, act, bottom, sup = L.controller, L.act, L.bottom, L.supervisor
@@ -332,7 +344,9 @@ class SurveyLoop:
 
         z = ca.MX.sym("z", Z.size)
         u = ca.MX.sym("u", U.size)
-        th_true = ca.MX.sym("theta_true", L.plant.function.sparsity_in(2))
+        pfn = L.plant.period_function
+        th_true = ca.MX.sym("theta_true", pfn.sparsity_in(2))
+        m_inv = ca.MX.sym("plant_mass_inverse", pfn.sparsity_in(5))
         mc = [ca.MX.sym("gains", 24), ca.MX.sym("gamma", nth), ca.MX.sym("dead_zone"), ca.MX.sym("sigma"),
               ca.MX.sym("theta_0", nth), ca.MX.sym("theta_min", nth), ca.MX.sym("theta_max", nth), ca.MX.sym("dt")]
         values = ca.MX.sym("seabed", bfn.sparsity_in(bfn.n_in() - 1))
@@ -368,15 +382,24 @@ class SurveyLoop:
         so = sfn(Zs["sv"], Us["t"], ref_in, x_ctrl, status, monitored, ca.if_else(valid > 0.5, depth_est, 0),
                  valid, ca.if_else(valid > 0.5, alt_est, 0), ffs, Us["act_lost"])
         sv_next, ref_sv, mode1, resume, events, finished = so
-        g_r, ref_gr = gfn(L.guidance.resume_function(Zs["g"], x_ctrl[0:6]), x_ctrl[0:6], x_ctrl[6:12], z_ref, 1)
+        # the resumed guidance, a Function of its own inputs: evaluated only at a resume sample (a Switch in the
+        # C, whose branch receives the sample's values — it does not recompute what led to them)
+        rg, rgi, reta, rnu, rz, rlat = (ca.MX.sym(k, size) for k, size in (
+            ("g", Z["g"].stop - Z["g"].start), ("gi", Z["gi"].stop - Z["gi"].start), ("eta", 6), ("nu", 6), ("z_ref", 1),
+            ("lateral", 1)))
+        g_r, ref_gr = gfn(L.guidance.resume_function(rg, reta), reta, rnu, rz, 1)
         if ifn is not None:
-            gi_r, ref_ir = ifn(L.ilos.resume_function(Zs["gi"], x_ctrl[0:6]), x_ctrl[0:6], x_ctrl[6:12], z_ref, 1)
-            ref_r = ca.if_else(lateral > 0.5, ref_ir, ref_gr)
+            gi_r, ref_ir = ifn(L.ilos.resume_function(rgi, reta), reta, rnu, rz, 1)
+            ref_r = ca.if_else(rlat > 0.5, ref_ir, ref_gr)
         else:
             ref_r = ref_gr
-        # the resumed guidance is evaluated only at a resume sample (a short-circuit conditional in the C)
         parts_r = [g_r] + ([gi_r] if ifn is not None else []) + [ref_r]
-        resumed = ca.if_else(resume > 0.5, ca.vertcat(*parts_r), ca.DM.zeros(sum(v.numel() for v in parts_r)), True)
+        n_r = sum(v.numel() for v in parts_r)
+        r_args = [rg, rgi, reta, rnu, rz, rlat]
+        resume_fn = ca.Function("guidance_resumed", r_args, [ca.vertcat(*parts_r)])
+        no_resume = ca.Function("guidance_not_resumed", r_args, [ca.DM.zeros(n_r)])
+        resumed = ca.Function.if_else("guidance_resume_if", resume_fn, no_resume)(
+            resume > 0.5, Zs["g"], Zs["gi"], x_ctrl[0:6], x_ctrl[6:12], z_ref, lateral)
         n_g, n_gi = g_r.numel(), (gi_r.numel() if ifn is not None else 0)
         g_r, ref_r = resumed[0:n_g], resumed[n_g + n_gi:]
         gi_r = resumed[n_g:n_g + n_gi] if ifn is not None else None
@@ -402,7 +425,7 @@ class SurveyLoop:
         # draws) before each chunk, and the sample's v_c(t + dt) enters as an input — so a campaign's sampled
         # currents change inputs, not the compiled code
         vc_next = Us["vc_next"]
-        x_next = L.plant.function(x, tau_applied, th_true, vc_next, ca.DM.zeros(6))
+        x_next = pfn(x, tau_applied, th_true, vc_next, ca.DM.zeros(6), m_inv)
         del nu
         nan = ca.DM(np.nan)
         R = _Layout()
@@ -420,8 +443,8 @@ class SurveyLoop:
             row_parts.append(expr)
         self.R = R
         z_next = ca.vertcat(x_next, g_next, gi_next, th_next, b_next, a_next, vc_next, sv_next, ffs, tau_cmd)
-        return ca.Function("survey_step", [z, u, th_true, *mc, values], [z_next, ca.vertcat(*row_parts)],
-                           ["z", "u", "theta_true", "gains", "gamma", "dead_zone", "sigma", "theta_0", "theta_min",
+        return ca.Function("survey_step", [z, u, th_true, m_inv, *mc, values], [z_next, ca.vertcat(*row_parts)],
+                           ["z", "u", "theta_true", "plant_mass_inverse", "gains", "gamma", "dead_zone", "sigma", "theta_0", "theta_min",
                             "theta_max", "dt", "seabed"], ["z_next", "row"])
 
     def run_chunk(self, u) -> np.ndarray:
@@ -508,6 +531,9 @@ class ChunkedLoop:
                 "n_row": self.n_row}
 
     def run_chunk(self, z, u) -> tuple[np.ndarray, np.ndarray]:
-        """Advance ``chunk`` samples from state ``z`` with inputs ``u`` (nu × chunk): (z_end, rows chunk × nr)."""
+        """Advance ``chunk`` samples from state ``z`` with inputs ``u`` (nu × chunk): (z_end, rows chunk × nr).
+
+        ``rows`` is the transpose of one copy of the library's (nr × chunk, column-major) output buffer, which
+        the next call overwrites: C-contiguous, no second copy."""
         z_end, rows = self._native.call_first(np.asarray(z, float), np.ravel(np.asarray(u, float), order="F"))
-        return np.array(z_end).ravel().copy(), np.array(rows).reshape(self.n_row, self.chunk, order="F").T.copy()
+        return z_end.ravel().copy(), np.array(rows, order="F").reshape(self.n_row, self.chunk, order="F").T

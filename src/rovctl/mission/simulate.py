@@ -237,31 +237,75 @@ def _run_compiled(s: Scenario, progress: bool) -> RunResult:
     finally:
         if bar is not None:
             bar.close(min(n, stop) * dt)
-    rows = np.vstack(chunks)[:stop]
     loop_time = time.perf_counter() - loop0
     cols, _ = _columns(s, ctrl_model.theta_names, observer=False)
-    log = np.full((rows.shape[0], len(cols)), np.nan)
-    ci = {c: i for i, c in enumerate(cols)}
-    log[:, 0] = np.arange(rows.shape[0]) * dt
-    j = 0
+    segments, j = [], 0
     for name, width in (("x", 12), ("x_d", 6), ("u_d", 6), ("tau_X", 6), (f"theta_hat_{ctrl_model.theta_names[0]}", nth),
                         ("waypoint", 1), ("tau_cmd_X", 6)):
-        log[:, ci[name]:ci[name] + width] = rows[:, j:j + width]
+        segments.append((name, j, width))
         j += width
+    log, last, finite = _log_from_chunks(chunks, stop, cols, segments, dt)
+    del chunks  # the log is the one copy of the run's rows
+    ci = {c: i for i, c in enumerate(cols)}
     log[:, ci["current_n"]:ci["tau_ext_Z"] + 1] = 0.0
     log[:, ci["solver_failed"]] = 0.0
     log[:, ci["mode"]] = MODES["mission"]  # nothing to supervise: true state, no sonar, no solver
     log[:, ci["saturated"]] = saturation_from_log(log, cols, s, None)
-    reached = int(rows[-1, -1])
+    reached = int(last[-1])
     wall = time.perf_counter() - wall0
     metrics = compute_metrics(log, cols, len(s.guidance.waypoints), reached, wall)
     metrics.update({"solver_failures": 0, "sensor_dropouts": 0, "engine": "compiled", "loop_time_s": loop_time,
-                    "diverged": bool(not np.all(np.isfinite(rows)))})
+                    "diverged": not finite})
     _supervision_metrics(metrics, log, cols, Supervisor(s.supervisor or SupervisorConfig(), s.settle_time), s, dt)
-    return RunResult(scenario=s, columns=cols, data=log, metrics=metrics, theta_hat=rows[-1, 36:36 + nth],
+    return RunResult(scenario=s, columns=cols, data=log, metrics=metrics, theta_hat=last[36:36 + nth].copy(),
                      theta_names=tuple(ctrl_model.theta_names),
                      extra={"theta_true": theta_true, "guidance": guidance, "coverage": None, "seabed": None,
                             "lines": None})
+
+
+def _log_from_chunks(chunks, nrow: int, cols, segments, dt: float):
+    """A compiled run's log, filled chunk by chunk from the engine's rows: no stacked copy of the rows
+    beside it, and each chunk's columns gathered row-wise (cache-friendly) rather than column by column.
+
+    Parameters
+    ----------
+    chunks : list of ndarray, each (m, n_row)
+        The engine's rows in order; the first ``nrow`` of them are the run.
+    nrow : int
+    cols : list of str
+        The log's columns (:func:`_columns`).
+    segments : list of (str, int, int)
+        (first log column, first row entry, width): log columns ``cols.index(name) + i`` are row entries
+        ``start + i``.
+    dt : float
+        Controller period, s: ``t`` = k·dt.
+
+    Returns
+    -------
+    log : ndarray, shape (nrow, len(cols))
+        Every other column NaN (the caller sets its constants).
+    last : ndarray, shape (n_row,)
+        The run's last row (a copy).
+    finite : bool
+        Whether every entry of the run's rows is finite.
+    """
+    ci = {c: i for i, c in enumerate(cols)}
+    dst = np.concatenate([np.arange(ci[name], ci[name] + w) for name, _, w in segments])
+    src = np.concatenate([np.arange(j, j + w) for _, j, w in segments])
+    others = np.setdiff1d(np.arange(len(cols)), dst)
+    log = np.empty((nrow, len(cols)))
+    a, finite, last = 0, True, None
+    for rows in chunks:
+        m = min(rows.shape[0], nrow - a)
+        if m <= 0:
+            break
+        log[a:a + m, dst] = rows[:m, src]
+        log[a:a + m, others] = np.nan
+        finite = finite and bool(np.isfinite(rows[:m]).all())
+        last = rows[m - 1].copy()
+        a += m
+    log[:, 0] = np.arange(nrow) * dt
+    return log, last, finite
 
 
 class _FailureSchedule:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import hashlib
 import json
 import os
@@ -37,6 +38,7 @@ __all__ = [
     "cached_native",
     "compile_seconds",
     "write_model_code",
+    "compile_with_solver",
     "check_code_name",
 ]
 
@@ -143,8 +145,12 @@ def compile_functions(functions: Sequence[ca.Function], name: str = "rovctl_fn",
     return so_path
 
 
+@functools.lru_cache(maxsize=1)
 def _source_digest() -> str:
-    """A digest of rovctl's own source: cached code built from an older rovctl is never reused."""
+    """A digest of rovctl's own source: cached code built from an older rovctl is never reused.
+
+    Read once per process (the source this process imported; a campaign worker does not re-hash the
+    package for every run)."""
     h = hashlib.sha256(ca.__version__.encode())
     package = Path(__file__).resolve().parent.parent
     for f in sorted(package.rglob("*.py")):
@@ -316,3 +322,61 @@ def write_model_code(model, out_dir, name: str | None = None, compile_check: boo
     if compile_check:
         out["so"] = compile_c(c_path, Path(out_dir) / f"lib{name}.so")
     return out
+
+
+# ---------------------------------------------------------------------------------------- solvers in C
+#: QP plugins whose ``ca.conic`` code generation links against a library shipped in CasADi's wheel
+_SOLVER_LIBRARIES = {"hpipm": ("hpipm", "blasfeo"), "daqp": ("daqp",), "qrqp": (), "osqp": ()}
+
+
+def _patch_hpipm_defaults(src: str) -> str:
+    """Give every field of HPIPM's ``d_ocp_qp_ipm_arg`` a value in CasADi-generated C.
+
+    CasADi 3.8's generated HPIPM code fills the options struct field by field and leaves the fields it
+    does not know (``dual_gap_max``, ``lam0_min``, ``t0_min``, ``t0_init``, ``update_fact_exit``) as
+    stack garbage, which HPIPM then reads: a 2-variable QP that the runtime interface solves in 4
+    iterations stopped at the iteration limit. The fix is HPIPM's own ``d_ocp_qp_ipm_arg_set_default``
+    for the same mode before CasADi's assignments, which then override it exactly as the runtime
+    interface does (it starts from the same defaults).
+    """
+    import re
+
+    modes = set(re.findall(r"(\w+)\.hpipm_options\.mode = (\d+);", src))
+    for struct, mode in modes:
+        first = f"{struct}.hpipm_options.mu0 = "
+        if src.count(first) != 1:
+            raise RuntimeError("unexpected HPIPM code from CasADi: cannot place the option defaults")
+        src = src.replace(first, f"d_ocp_qp_ipm_arg_set_default((enum hpipm_mode) {mode}, &{struct}.hpipm_options);\n"
+                                 f"  {first}")
+    return src
+
+
+def compile_with_solver(fn: ca.Function, solver: str, name: str | None = None) -> "NativeFunction":
+    """``fn`` — a Function that calls a ``ca.conic`` of plugin ``solver`` — compiled to C and loaded.
+
+    The generated C is linked against the solver's library from CasADi's own wheel (its headers are in
+    ``casadi/include``), so nothing is installed beside it; ``fn``'s QP then runs without the CasADi
+    runtime's per-call set-up. The library is cached by the SHA-256 of the (patched) C and the flags.
+    Every output of the conic must be used by ``fn`` (CasADi's generated solver code writes its
+    multipliers without checking for a missing output).
+    """
+    if solver not in _SOLVER_LIBRARIES:
+        raise ValueError(f"no C code path for QP solver {solver!r}; use one of {sorted(_SOLVER_LIBRARIES)}")
+    name = name or fn.name()
+    root = Path(ca.__file__).resolve().parent
+    libs = _SOLVER_LIBRARIES[solver]
+    flags = ["-std=c99", "-O2", "-shared", "-fPIC", f"-I{root / 'include'}"]
+    if libs:
+        flags += [f"-L{root}", f"-Wl,-rpath,{root}", "-Wl,--no-as-needed", *[f"-l{lib}" for lib in libs]]
+    with tempfile.TemporaryDirectory() as tmp:
+        c_path, _ = generate([fn], name, tmp)
+        src = c_path.read_text()
+        if solver == "hpipm":
+            src = _patch_hpipm_defaults(src)
+            c_path.write_text(src)
+        key = hashlib.sha256(src.encode() + json.dumps(flags).encode()).hexdigest()[:20]
+        so_path = cache_dir() / f"{name}_{key}.so"
+        if not so_path.exists():
+            with _one_off_build():
+                compile_c(c_path, so_path, flags)
+    return NativeFunction(so_path, fn=fn)

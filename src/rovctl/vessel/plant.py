@@ -18,19 +18,29 @@ from .thrusters import THRUSTER_STATE, thrust_configuration, thruster_step_funct
 __all__ = ["Plant", "ThrusterChain", "plant_step_function"]
 
 
-def plant_step_function(model: VesselModel, dt: float, n_substeps: int, name: str) -> ca.Function:
+def plant_step_function(model: VesselModel, dt: float, n_substeps: int, name: str,
+                        mass_inverse_input: bool = False) -> ca.Function:
     """The plant's step: the model's RK4 (:func:`~rovctl.vessel.integrators.rk4_step` of
     ``dynamics_env``) over ``dt`` in ``n_substeps``, with M(θ)⁻¹ factorised once per call.
 
     ``name(x[12], tau[6], theta[nθ], current[3] NED m/s, tau_ext[6] body) -> x_next[12]``, τ, θ, the
     current and τ_ext held over the step. The same RK4 stages as ``rk4_step(model.dynamics_env, …)``
     (the inertia solve ν̇ = M⁻¹(τ − h) as a product with the inverse computed once: agreement to rounding).
+
+    With ``mass_inverse_input`` the Function takes M(θ)⁻¹ as a sixth input ``M_inv[6×6]``
+    (:attr:`VesselModel.mass_inverse` of the same θ) instead of computing it: θ is constant over a run,
+    so a loop computes it once per run rather than once per period — the same operations, the same
+    numbers (a third of a thesis-form period's arithmetic).
     """
     rk4 = rk4_step(model.dynamics_env_given_mass_inverse, dt, n_substeps)
     env = model.dynamics_env
     syms = [ca.SX.sym(env.name_in(i), env.sparsity_in(i)) for i in range(env.n_in())]
+    names = [env.name_in(i) for i in range(env.n_in())]
+    if mass_inverse_input:
+        m_inv = ca.SX.sym("M_inv", 6, 6)
+        return ca.Function(name, syms + [m_inv], [rk4(*syms, m_inv)], names + ["M_inv"], ["x_next"], {"cse": True})
     x_next = rk4(*syms, model.mass_inverse(syms[2]))
-    return ca.Function(name, syms, [x_next], [env.name_in(i) for i in range(env.n_in())], ["x_next"])
+    return ca.Function(name, syms, [x_next], names, ["x_next"], {"cse": True})
 
 
 class Plant:
@@ -43,7 +53,14 @@ class Plant:
     ----------
     function : casadi.Function
         The period step ``plant_period(x[12], tau[6], theta[nθ], current[3] NED m/s, tau_ext[6] body)
-        -> x_next[12]``: the model's RK4 over ``n_sub`` substeps (what both engines call).
+        -> x_next[12]``: the model's RK4 over ``n_sub`` substeps.
+    period_function : casadi.Function
+        The same step with M(θ)⁻¹ an input, ``plant_period_given_mass_inverse(x, tau, theta, current,
+        tau_ext, M_inv[6×6]) -> x_next`` (:func:`plant_step_function`): what both engines call, with
+        :attr:`mass_inverse` — θ is the run's constant, so M(θ)⁻¹ is computed once, not every period.
+    mass_inverse : ndarray, shape (6, 6)
+        M(θ)⁻¹ of the plant's θ (:attr:`VesselModel.mass_inverse`, the operations the period step
+        would do).
     state : ndarray, shape (12,)
         The true state, the same array as ``x``.
     """
@@ -51,16 +68,18 @@ class Plant:
     def __init__(self, model: VesselModel, theta, x0, plant_dt: float, period: float, native: bool = True):
         self.model = model
         self.theta = np.asarray(theta, float)
+        self.mass_inverse = np.array(model.mass_inverse(self.theta), dtype=float)
         self.x = np.asarray(x0, float).copy()
         self.plant_dt = plant_dt
         self.period = period
         self.n_sub = int(round(period / plant_dt))
         if native:
-            so = compile_functions([self._fn, self._fn1], "rovctl_plant")
-            self._call = NativeFunction(so, self._fn)
+            so = compile_functions([self.period_function, self._fn1], "rovctl_plant")
+            self._call = NativeFunction(so, self.period_function)
             self._call1 = NativeFunction(so, self._fn1)
             for f in (self._call, self._call1):
                 f.set_input(2, self.theta)
+                f.set_input(5, self.mass_inverse)
         else:
             self._call = self._call1 = None
         self._zero6 = np.zeros(6)
@@ -70,8 +89,15 @@ class Plant:
         return plant_step_function(self.model, self.period, self.n_sub, "plant_period")
 
     @cached_property
+    def period_function(self) -> ca.Function:
+        """The period step with M(θ)⁻¹ an input (see the class docstring)."""
+        return plant_step_function(self.model, self.period, self.n_sub, "plant_period_given_mass_inverse",
+                                   mass_inverse_input=True)
+
+    @cached_property
     def _fn1(self) -> ca.Function:
-        return plant_step_function(self.model, self.plant_dt, 1, "plant_substep")
+        return plant_step_function(self.model, self.plant_dt, 1, "plant_substep_given_mass_inverse",
+                                   mass_inverse_input=True)
 
     @property
     def function(self) -> ca.Function:
@@ -90,19 +116,20 @@ class Plant:
         MoorDyn umbilical); otherwise ``tau_ext`` is held over the period.
         """
         cur = np.zeros(3) if current is None else current
+        m_inv = self.mass_inverse
         if coupled is None:
             ext = self._zero6 if tau_ext is None else tau_ext
             if self._call is not None:
                 self.x = self._call.call_first(self.x, tau, self.theta, cur, ext).ravel().copy()
             else:
-                self.x = np.array(self._fn(self.x, tau, self.theta, cur, ext)).ravel()
+                self.x = np.array(self.period_function(self.x, tau, self.theta, cur, ext, m_inv)).ravel()
             return self.x
         for _ in range(self.n_sub):
             ext = coupled(self.plant_dt, self.x)
             if self._call1 is not None:
                 self.x = self._call1.call_first(self.x, tau, self.theta, cur, ext).ravel().copy()
             else:
-                self.x = np.array(self._fn1(self.x, tau, self.theta, cur, ext)).ravel()
+                self.x = np.array(self._fn1(self.x, tau, self.theta, cur, ext, m_inv)).ravel()
         return self.x
 
 

@@ -254,6 +254,8 @@ class Current:
         self._noise = np.empty((0, 2))
         self._k = 0
         self._ahead = None  # (dt, first row, states (2, m), v_c (3, m)) stepped ahead over the chunk
+        self._maps = {}  # (dt, m) -> the step Function mapaccum'd over m steps (built once)
+        self._still = None  # (dt, state bytes, v_c) of a state the process cannot leave (see _standing)
         self._v = self._velocity(self.state)
 
     @staticmethod
@@ -314,13 +316,28 @@ class Current:
         if dt < 0:
             raise ValueError("dt must not be negative")
         out = np.empty((3, int(n)))
+        v_still = self._standing(dt)
+        if v_still is not None:  # σ = 0 at its fixed point: every step gives this state and v_c
+            i = 0
+            while i < n:  # the noise is drawn chunk by chunk all the same: the generator ends where it would
+                self._ensure_noise()
+                take = min(int(n) - i, self._noise.shape[0] - self._k)
+                self._k += take
+                i += take
+            out[:] = v_still[:, None]
+            self._v = v_still.copy()
+            self.t += int(n) * dt
+            return out
         i = 0
         while i < n:
             self._ensure_noise()
             self.function = self.step_function(dt)
             if self._ahead is None or self._ahead[0] != dt:
                 m = self._noise.shape[0] - self._k
-                states, v_c = self.function.mapaccum(m)(self.state, self._noise[self._k:].T)
+                F = self._maps.get((dt, m))
+                if F is None:
+                    F = self._maps[(dt, m)] = self.function.mapaccum(m)
+                states, v_c = F(self.state, self._noise[self._k:].T)
                 self._ahead = (dt, self._k, np.array(states, dtype=float), np.array(v_c, dtype=float))
             _, k0, states, v_c = self._ahead
             j = self._k - k0
@@ -332,3 +349,23 @@ class Current:
             self.t += take * dt
             i += take
         return out
+
+    def _standing(self, dt: float):
+        """v_c (3,) if the process cannot leave its present state — both σ zero and the state a fixed point of
+        :attr:`function` — else None.
+
+        Checked on the Function itself, with NaN for the noise: a step that read its noise would return NaN,
+        one that moved would return another state; either falls back to stepping. Then every step gives
+        bit for bit the same state and v_c as stepping would, and :meth:`steps` costs no Function call.
+        """
+        c = self.config
+        if c.speed_std != 0.0 or c.direction_std != 0.0:
+            return None
+        key = (dt, self.state.tobytes())
+        if self._still is not None and self._still[:2] == key:
+            return self._still[2]
+        self.function = self.step_function(dt)
+        state, v_c = (np.array(o, dtype=float).ravel() for o in self.function(self.state, np.full(2, np.nan)))
+        still = v_c if (np.array_equal(state, self.state) and np.all(np.isfinite(v_c))) else None
+        self._still = key + (still,)
+        return still

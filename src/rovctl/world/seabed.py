@@ -930,7 +930,13 @@ def _patch(grid: SeabedGrid, lookup: ca.Function, values, fx, fy):
     ``h = a + b s + c t + e s t``."""
     i = ca.fmin(ca.fmax(ca.floor(fx), 0.0), grid.nx - 2)
     j = ca.fmin(ca.fmax(ca.floor(fy), 0.0), grid.ny - 2)
-    coef = lookup(ca.vertcat(i, j), values)
+    if isinstance(values, ca.MX):
+        # the cell's four coefficients read by index from ``values`` (its layout: Seabed.values_input), the
+        # interpolant's own result at the integer point (weights 0 and 1) without its search and weighting
+        first = 4.0 * (i + max(grid.nx - 1, 2) * j)
+        coef = values[first + ca.DM([0.0, 1.0, 2.0, 3.0])]
+    else:
+        coef = lookup(ca.vertcat(i, j), values)
     return fx - i, fy - j, coef[0], coef[1], coef[2], coef[3]
 
 

@@ -610,16 +610,22 @@ class SonarArray:
         Without a generator (no noise configured): zeros, zeros and ones.
         """
         k, n = int(n_pings), self.n
-        noise, dropout, spurious = np.zeros((k, n)), np.zeros((k, n)), np.ones((k, n))
         if self.rng is None:
-            return noise, dropout, spurious
-        for i in range(k):  # ping by ping: the order of the draws of one measurement each
-            z = self.rng.standard_normal(n)
-            u = self.rng.random((3, n))
-            noise[i] = self.noise_std * z
-            dropout[i] = u[0] < self.dropout_probability
-            if self.outlier_probability > 0:
-                spurious[i] = np.where(u[1] < self.outlier_probability, u[2], 1.0)
+            return np.zeros((k, n)), np.zeros((k, n)), np.ones((k, n))
+        # ping by ping, the draws of one measurement in their order (n normals, then 3 × n uniforms) straight
+        # into their rows — the generator's stream as one call per draw would consume it — and the
+        # arithmetic on them once for all pings (the same numbers: elementwise operations)
+        z, u = np.empty((k, n)), np.empty((k, 3, n))
+        normal, uniform = self.rng.standard_normal, self.rng.random
+        for i in range(k):
+            normal(out=z[i])
+            uniform(out=u[i])
+        noise = self.noise_std * z
+        dropout = (u[:, 0] < self.dropout_probability).astype(float)
+        if self.outlier_probability > 0:
+            spurious = np.where(u[:, 1] < self.outlier_probability, u[:, 2], 1.0)
+        else:
+            spurious = np.ones((k, n))
         return noise, dropout, spurious
 
     def function(self, grid: SeabedGrid) -> ca.Function:
