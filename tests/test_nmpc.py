@@ -442,3 +442,38 @@ def test_dare_with_an_unweighted_mode_at_the_unit_circle_is_solved_with_the_weig
     res = Qf + Phi.T @ P @ Phi - Phi.T @ P @ Gamma @ np.linalg.solve(R + Gamma.T @ P @ Gamma, Gamma.T @ P @ Phi) - P
     assert np.max(np.abs(res)) <= 1e-8 * np.max(np.abs(P))
     assert np.all(np.linalg.eigvalsh(P) > 0)
+
+
+def test_a_plan_beyond_the_attitude_limit_is_not_linearised_along(model, monkeypatch):
+    """The robustness campaign's sample 23: an RTI plan whose tail pitched to 28 rad left dynamic gaps of
+    ≈ 8 000 at the next linearisation and HPIPM at its iteration limit in every mode. A plan with a
+    predicted |φ| or |θ| above PLAN_ATTITUDE_LIMIT makes the next sample linearise along a simulation of
+    its inputs from the measured state (no gaps), as after a failed solve; a plausible plan does not."""
+    from rovctl.control import nmpc
+
+    ctrl = NMPCController(model, BASE)
+    x = np.concatenate([[0.3, 0.0, 0.1, 0.0, 0.0, 0.1], np.zeros(6)])
+    ref = hold(np.zeros(6))
+    rollouts = []
+    real = ctrl._rollout
+    monkeypatch.setattr(ctrl, "_rollout", lambda x0, w: rollouts.append(1) or real(x0, w))
+    ctrl.step(0.0, x, ref)
+    ctrl.step(0.1, x, ref)
+    assert not rollouts and ctrl._plausible(ctrl._w)  # a hover plan: linearised along its shift
+    L = ctrl.L
+    solve = ctrl._solve
+
+    def pitched(w_guess, par):  # a solve whose plan's last state pitches beyond the limit
+        w, status, iters, cost = solve(w_guess, par)
+        w = w.copy()
+        w[L.z(L.N).start + 4] = nmpc.PLAN_ATTITUDE_LIMIT + 1.0
+        return w, status, iters, cost
+
+    monkeypatch.setattr(ctrl, "_solve", pitched)
+    ctrl.step(0.2, x, ref)
+    assert not ctrl._plausible(ctrl._w) and not ctrl.info["failed"] and not rollouts
+    monkeypatch.setattr(ctrl, "_solve", solve)
+    ctrl.step(0.3, x, ref)
+    assert rollouts == [1] and not ctrl.info["failed"]  # linearised along the simulation of its inputs
+    ctrl.step(0.4, x, ref)
+    assert rollouts == [1]  # the new plan is plausible again: no further rollout

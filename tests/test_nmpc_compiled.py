@@ -75,3 +75,25 @@ def test_compiled_rti_equals_the_python_path(model, monkeypatch):
     np.testing.assert_allclose(U_c, U_p, rtol=0, atol=1e-9 * scale)
     np.testing.assert_allclose(D_c, D_p, rtol=0, atol=1e-9 * np.abs(D_p).max())
     assert abs(D_p[-1, 0]) > 10.0  # the estimator did work in this loop (d̂_X on its way to 40 N)
+
+
+def test_without_the_solver_s_c_the_controller_warns_and_takes_the_two_call_path(model, monkeypatch, caplog):
+    """A machine whose CasADi lacks the solver's headers (or has no compiler) gets one warning and the
+    compiled preparation + CasADi's QP interface: the same commands as that path (bit for bit, same
+    code), not a traceback."""
+    import logging
+
+    from rovctl.vessel import codegen
+
+    def unavailable(*args, **kwargs):
+        raise RuntimeError("gcc: hpipm_d_ocp_qp_ipm.h: No such file or directory")
+
+    cfg = NMPCConfig(compile=True, rate_limit=None, N=5, qp_solver="hpipm")
+    monkeypatch.setattr(codegen, "compile_with_solver", unavailable)
+    with caplog.at_level(logging.WARNING, logger="rovctl.control.nmpc"):
+        U_f, _, ctrl_f = _closed_loop(model, cfg, n=5)
+    assert ctrl_f._fused is None and ctrl_f._fused_unavailable
+    assert sum("one-call compiled RTI is not available" in r.getMessage() for r in caplog.records) == 1
+    monkeypatch.setattr(nmpc, "FUSED_QP_SOLVERS", ())
+    U_p, _, _ = _closed_loop(model, cfg, n=5)
+    np.testing.assert_array_equal(U_f, U_p)

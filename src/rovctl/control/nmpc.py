@@ -134,6 +134,10 @@ _TARGET_WEIGHT = (1.0, 1.0, 1.0, 1e-3, 1e-3, 1.0)
 UNDERACTUATED_DOFS = DOF_NAMES
 #: whether the underactuated target tilts to the roll/pitch that balances its thrust
 UNDERACTUATED_TILT = False
+#: largest |roll|, |pitch| (rad) of a plan the next QP may be linearised along; beyond it the next sample
+#: linearises along a simulation of the plan's inputs (the robustness campaign's sample 23: a plan whose
+#: tail pitched to 28 rad left gaps of 8 000 and HPIPM at its iteration limit in every mode)
+PLAN_ATTITUDE_LIMIT = 1.2
 #: factor on the surge-velocity weight in underactuated mode (q_u = 100 → 2000 s²/m² with
 #: mpc/default.toml: the along-path speed's weight once x and y have none; first 300 s of the AUV
 #: survey with 0.3 m/s at 45°: cross-track RMS 0.074 m against 0.129 m with factor 1)
@@ -698,7 +702,10 @@ class NMPCController:
             status = f"failed: {exc}".splitlines()[0][:200]
             self.n_failures += 1
             _LOG.warning("NMPC solve failed at t = %.3f s (%s); applying the shifted previous solution", t, status)
-        self._reinitialise = failed
+        # a plan whose roll or pitch leaves the physical range (an RTI step from a poor linearisation, e.g.
+        # with a large d̂ in the first second) is no point to linearise the next QP at: linearise along a
+        # simulation of its inputs from the measured state instead (docs/nmpc.md §3)
+        self._reinitialise = failed or not self._plausible(w_sol)
         if failed:
             w_sol = w_guess if np.all(np.isfinite(w_guess)) else self._cold_start(np.nan_to_num(x))
         u = np.clip(w_sol[self.L.u(0)], self.u_min, self.u_max)
@@ -726,6 +733,15 @@ class NMPCController:
             "disturbance": self.disturbance.copy(),
         }
         return u
+
+    def _plausible(self, w) -> bool:
+        """Whether the plan ``w`` keeps every predicted |φ|, |θ| within :data:`PLAN_ATTITUDE_LIMIT`."""
+        if w is None:
+            return True
+        L = self.L
+        nb = L.nz + L.nu
+        roll_pitch = np.concatenate([w[: L.N * nb].reshape(L.N, nb)[:, 3:5].ravel(), w[L.N * nb + 3:L.N * nb + 5]])
+        return bool(np.all(np.abs(roll_pitch) <= PLAN_ATTITUDE_LIMIT))
 
     def _estimation_applies(self, shift: int, x) -> bool:
         """Whether the own estimator updates d̂ at this sample: a regular period since the last solve."""
@@ -848,6 +864,7 @@ class NMPCController:
         self._prep = None
         self._solver = None
         self._fused = None
+        self._fused_unavailable = False
         self._fused_alpha = 0.0
         if self.config.solver == "rti":
             self._qp()
@@ -1095,10 +1112,15 @@ class NMPCController:
         cfg = self.config
         if not (cfg.solver == "rti" and cfg.compile and cfg.qp_solver in FUSED_QP_SOLVERS):
             return None
-        if self._fused is None:
+        if self._fused is None and not self._fused_unavailable:
             from ..vessel.codegen import compile_with_solver
 
-            self._fused = compile_with_solver(self._rti_function(), cfg.qp_solver, name="nmpc_rti")
+            try:
+                self._fused = compile_with_solver(self._rti_function(), cfg.qp_solver, name="nmpc_rti")
+            except (RuntimeError, OSError) as exc:  # no compiler, or a CasADi without the solver's headers
+                self._fused_unavailable = True
+                _LOG.warning("the one-call compiled RTI is not available (%s); the preparation is compiled and "
+                             "the QP goes through CasADi's interface", str(exc).splitlines()[0][:200])
         return self._fused
 
     def _rti_function(self) -> ca.Function:
