@@ -128,14 +128,17 @@ def compile_c(c_path, so_path, flags: Sequence[str] = CFLAGS, compiler: str | No
 
 
 def compile_functions(functions: Sequence[ca.Function], name: str = "rovctl_fn",
-                      flags: Sequence[str] = ("-std=c99", "-O2", "-shared", "-fPIC")) -> Path:
+                      flags: Sequence[str] = ("-std=c99", "-O2", "-shared", "-fPIC"), patch=None) -> Path:
     """Generate, compile and cache a shared library holding ``functions``; return its path.
 
     The cache key is the SHA-256 of the generated C source and the flags, so the same Functions
-    compile once per machine.
+    compile once per machine. ``patch(source: str) -> str``, if given, edits the generated C before it
+    is hashed and compiled (see :func:`compile_with_solver`).
     """
     with tempfile.TemporaryDirectory() as tmp:
         c_path, _ = generate(functions, name, tmp)
+        if patch is not None:
+            c_path.write_text(patch(c_path.read_text()))
         src = c_path.read_bytes()
         key = hashlib.sha256(src + json.dumps(list(flags)).encode()).hexdigest()[:20]
         so_path = cache_dir() / f"{name}_{key}.so"
@@ -368,15 +371,5 @@ def compile_with_solver(fn: ca.Function, solver: str, name: str | None = None) -
     flags = ["-std=c99", "-O2", "-shared", "-fPIC", f"-I{root / 'include'}"]
     if libs:
         flags += [f"-L{root}", f"-Wl,-rpath,{root}", "-Wl,--no-as-needed", *[f"-l{lib}" for lib in libs]]
-    with tempfile.TemporaryDirectory() as tmp:
-        c_path, _ = generate([fn], name, tmp)
-        src = c_path.read_text()
-        if solver == "hpipm":
-            src = _patch_hpipm_defaults(src)
-            c_path.write_text(src)
-        key = hashlib.sha256(src.encode() + json.dumps(flags).encode()).hexdigest()[:20]
-        so_path = cache_dir() / f"{name}_{key}.so"
-        if not so_path.exists():
-            with _one_off_build():
-                compile_c(c_path, so_path, flags)
+    so_path = compile_functions([fn], name, flags, patch=_patch_hpipm_defaults if solver == "hpipm" else None)
     return NativeFunction(so_path, fn=fn)
