@@ -219,3 +219,33 @@ def identification_truth(nominal: VesselModel) -> VesselModel:
         w=p.w * [1.3, 0.7, 1, 1, 1, 1],
         B=395.0,
     ))
+
+
+#: log columns measured on the wall clock (each solve's time), not computed: never compared by value
+WALL_COLUMNS = frozenset({"solve_time_s"})
+
+
+def engine_disagreements(a_run, b_run, wall_nan_pattern: bool = False) -> list:
+    """Columns of two runs' logs that differ by more than 1e-9 of the column's scale, or in where they are NaN.
+
+    The engines compose the same Functions, so they agree to rounding; 1e-9 of max(1, |column|) leaves room
+    for a different order of floating-point operations in the generated C and nothing else. The wall-clock
+    columns are skipped, or (``wall_nan_pattern``) compared by where they are NaN only."""
+    assert a_run.columns == b_run.columns
+    assert a_run.data.shape == b_run.data.shape, (a_run.data.shape, b_run.data.shape)
+    bad = []
+    for j, name in enumerate(a_run.columns):
+        if name in WALL_COLUMNS and not wall_nan_pattern:
+            continue
+        a, b = a_run.data[:, j], b_run.data[:, j]
+        if not np.array_equal(np.isnan(a), np.isnan(b)):
+            bad.append(f"{name}: NaN pattern")
+            continue
+        ok = ~np.isnan(a)
+        if name in WALL_COLUMNS or not ok.any():
+            continue
+        scale = max(1.0, float(np.max(np.abs(b[ok]))))
+        err = float(np.max(np.abs(a[ok] - b[ok])))
+        if err > 1e-9 * scale:
+            bad.append(f"{name}: {err:.3g} (scale {scale:.3g})")
+    return bad

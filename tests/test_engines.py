@@ -21,32 +21,11 @@ from rovctl.mission.compiled import eligible
 from rovctl.mission.scenario import load_scenario
 from rovctl.mission.simulate import run
 
+from conftest import engine_disagreements
+
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((ROOT / "scenarios").glob("*.toml"))
 BOTH = [p for p in SHIPPED if eligible(load_scenario(p))[0]]
-# columns measured on the wall clock (the Python engine times each solve), not computed
-WALL = {"solve_time_s"}
-
-
-def _agree(a_run, b_run) -> list:
-    assert a_run.columns == b_run.columns
-    assert a_run.data.shape == b_run.data.shape, (a_run.data.shape, b_run.data.shape)
-    bad = []
-    for j, name in enumerate(a_run.columns):
-        if name in WALL:
-            continue
-        a, b = a_run.data[:, j], b_run.data[:, j]
-        if not np.array_equal(np.isnan(a), np.isnan(b)):
-            bad.append(f"{name}: NaN pattern")
-            continue
-        ok = ~np.isnan(a)
-        if not ok.any():
-            continue
-        scale = max(1.0, float(np.max(np.abs(b[ok]))))
-        err = float(np.max(np.abs(a[ok] - b[ok])))
-        if err > 1e-9 * scale:
-            bad.append(f"{name}: {err:.3g} (scale {scale:.3g})")
-    return bad
 
 
 @pytest.mark.parametrize("path", BOTH, ids=[p.stem for p in BOTH])
@@ -54,7 +33,7 @@ def test_engines_agree_over_the_whole_mission(path):
     sc = load_scenario(path)
     fast, slow = run(sc, engine="compiled"), run(sc, engine="python")
     assert fast.metrics["engine"] == "compiled" and slow.metrics["engine"] == "python"
-    bad = _agree(fast, slow)
+    bad = engine_disagreements(fast, slow)
     assert not bad, f"{path.name}: " + "; ".join(bad[:8])
     for key in ("mission_complete", "waypoints_reached", "aborted"):
         assert fast.metrics.get(key) == slow.metrics.get(key), key
@@ -68,9 +47,12 @@ def test_every_shipped_survey_and_thesis_scenario_runs_compiled():
 
 
 def test_python_in_the_loop_falls_back_with_a_reason():
-    sc = load_scenario(ROOT / "scenarios" / "survey.toml", overrides={"controller": {"type": "nmpc"}})
+    # the NMPC on the observer's estimate: the EKF runs in Python (an NMPC survey on the true state is compiled,
+    # tests/test_nmpc_compiled_loop.py)
+    sc = load_scenario(ROOT / "scenarios" / "survey.toml",
+                       overrides={"controller": {"type": "nmpc", "state": "observer"}})
     ok, why = eligible(sc)
-    assert not ok and "nmpc" in why.lower()
+    assert not ok and "observer" in why.lower()
     with pytest.raises(InputError, match="compiled loop does not apply"):
         run(sc, engine="compiled")
 
@@ -91,7 +73,7 @@ def test_engine_flag_on_the_command_line(tmp_path, capsys):
         assert py[key] is not None, key  # 3 s of a survey: no line yet, but these are defined
         assert c[key] == pytest.approx(py[key], rel=1e-9, abs=1e-12), key
     code = main(["run", str(ROOT / "scenarios" / "survey.toml"), "--out", str(tmp_path / "n"), "--engine", "compiled",
-                 "--controller", "nmpc", "--no-plots", "--quiet"])
+                 "--controller", "nmpc", "--set", 'controller.state="observer"', "--no-plots", "--quiet"])
     assert code == 2 and "compiled loop does not apply" in capsys.readouterr().err
 
 

@@ -444,36 +444,36 @@ def test_dare_with_an_unweighted_mode_at_the_unit_circle_is_solved_with_the_weig
     assert np.all(np.linalg.eigvalsh(P) > 0)
 
 
-def test_a_plan_beyond_the_attitude_limit_is_not_linearised_along(model, monkeypatch):
-    """The robustness campaign's sample 23: an RTI plan whose tail pitched to 28 rad left dynamic gaps of
-    ≈ 8 000 at the next linearisation and HPIPM at its iteration limit in every mode. A plan with a
-    predicted |φ| or |θ| above PLAN_ATTITUDE_LIMIT makes the next sample linearise along a simulation of
-    its inputs from the measured state (no gaps), as after a failed solve; a plausible plan does not."""
+@pytest.mark.parametrize("limit, failures", [(None, 0), (np.inf, 1)])
+def test_the_attitude_envelope_keeps_a_campaign_start_up_solvable(monkeypatch, limit, failures):
+    SAMPLE = 23  # noqa: N806 - the campaign sample
+    """The robustness campaign's sample 23 (±50 % plant errors, 8 m above the depth reference, d̂ in its
+    start-up transient): without a bound on the plan's roll and pitch, an RTI plan pitched to 28 rad and
+    HPIPM stalled on the QP linearised along it at t = 0.8 s (found by the campaign; the parametrisation
+    with np.inf shows this test fails without the bound). With PLAN_ATTITUDE_LIMIT every QP of the first
+    second converges and every plan stays inside ±limit (to HPIPM's tolerance, 1e-6)."""
     from rovctl.control import nmpc
+    from rovctl.mission.simulate import run_sampled
+    from rovctl.studies.campaign import load_campaign, run_spec
 
-    ctrl = NMPCController(model, BASE)
-    x = np.concatenate([[0.3, 0.0, 0.1, 0.0, 0.0, 0.1], np.zeros(6)])
-    ref = hold(np.zeros(6))
-    rollouts = []
-    real = ctrl._rollout
-    monkeypatch.setattr(ctrl, "_rollout", lambda x0, w: rollouts.append(1) or real(x0, w))
-    ctrl.step(0.0, x, ref)
-    ctrl.step(0.1, x, ref)
-    assert not rollouts and ctrl._plausible(ctrl._w)  # a hover plan: linearised along its shift
-    L = ctrl.L
-    solve = ctrl._solve
+    if limit is not None:
+        monkeypatch.setattr(nmpc, "PLAN_ATTITUDE_LIMIT", limit)
+    spec = run_spec(load_campaign(ROOT / "campaigns" / "robustness.toml"), 2 * SAMPLE + 1)
+    assert spec.values["controller"] == "nmpc"
+    # the set-up's Python path (no C compiled): the same QPs as the compiled call, to 1e-9
+    # (tests/test_nmpc_compiled.py)
+    overrides = {**spec.overrides, "scenario": {"duration": 1.0},
+                 "controller": {**spec.overrides["controller"], "nmpc": {"solver": {"compile": False}}}}
+    peaks = []
+    step = nmpc.NMPCController.step
 
-    def pitched(w_guess, par):  # a solve whose plan's last state pitches beyond the limit
-        w, status, iters, cost = solve(w_guess, par)
-        w = w.copy()
-        w[L.z(L.N).start + 4] = nmpc.PLAN_ATTITUDE_LIMIT + 1.0
-        return w, status, iters, cost
+    def recorded(self, t, x, ref):
+        u = step(self, t, x, ref)
+        peaks.append(float(np.max(np.abs(self.plan_x[1:, 3:5]))))
+        return u
 
-    monkeypatch.setattr(ctrl, "_solve", pitched)
-    ctrl.step(0.2, x, ref)
-    assert not ctrl._plausible(ctrl._w) and not ctrl.info["failed"] and not rollouts
-    monkeypatch.setattr(ctrl, "_solve", solve)
-    ctrl.step(0.3, x, ref)
-    assert rollouts == [1] and not ctrl.info["failed"]  # linearised along the simulation of its inputs
-    ctrl.step(0.4, x, ref)
-    assert rollouts == [1]  # the new plan is plausible again: no further rollout
+    monkeypatch.setattr(nmpc.NMPCController, "step", recorded)
+    metrics = run_sampled(str(ROOT / "scenarios" / "survey.toml"), overrides, spec.seed)
+    assert metrics["solver_failures"] == failures
+    if limit is None:
+        assert len(peaks) >= 10 and max(peaks) <= nmpc.PLAN_ATTITUDE_LIMIT + 1e-6

@@ -9,6 +9,7 @@ dt, solved every sample from the measured state x̂:
           x_{k+1} = F(x_k, u_k, d̂)       F: one RK4 step of ẋ = f(x, T u, d̂)  (model.dynamics_env)
           u_min ≤ u_k ≤ u_max            asymmetric bounds from the rpm limit (force_bounds)
           |u_k − u_{k−1}| ≤ ρ dt         optional thruster rate limits ρ (N/s)
+          |φ_k|, |θ_k| ≤ φ_max (k ≥ 1)   the attitude envelope (PLAN_ATTITUDE_LIMIT; docs/nmpc.md §3)
 
 * u ∈ ℝ⁵ are the thruster forces (N) and τ = T u (thesis (5.1)) is applied inside the dynamics, so
   saturation and a failed thruster (zero bounds) are respected by construction.
@@ -134,10 +135,14 @@ _TARGET_WEIGHT = (1.0, 1.0, 1.0, 1e-3, 1e-3, 1.0)
 UNDERACTUATED_DOFS = DOF_NAMES
 #: whether the underactuated target tilts to the roll/pitch that balances its thrust
 UNDERACTUATED_TILT = False
-#: largest |roll|, |pitch| (rad) of a plan the next QP may be linearised along; beyond it the next sample
-#: linearises along a simulation of the plan's inputs (the robustness campaign's sample 23: a plan whose
-#: tail pitched to 28 rad left gaps of 8 000 and HPIPM at its iteration limit in every mode)
-PLAN_ATTITUDE_LIMIT = 1.2
+#: bound on every predicted |roll|, |pitch| of the plan (rad; stages 1…N, a box in the QP and the NLP):
+#: the attitude envelope within which the plan is flown and linearised. Without it, RTI plans in the
+#: first second of the robustness campaign (8 m above the depth reference, d̂ in its start-up transient,
+#: ±50 % plant errors) pitched to 1–95 rad — surge thrust tilts Minerva (τ_M = 0.42 τ_X against a
+#: restoring 121.5 N·m/rad) — and the QPs linearised along them stalled HPIPM (samples 15, 23, 26, 49;
+#: docs/nmpc.md §3). 0.8 rad: above anything the vehicle flies (measured |φ|, |θ| ≤ 0.26 rad in the first
+#: 5 s of the campaign's runs), below the 1.2 rad at which 1 of those 100 start-ups still stalled (sample 52)
+PLAN_ATTITUDE_LIMIT = 0.8
 #: factor on the surge-velocity weight in underactuated mode (q_u = 100 → 2000 s²/m² with
 #: mpc/default.toml: the along-path speed's weight once x and y have none; first 300 s of the AUV
 #: survey with 0.3 m/s at 45°: cross-track RMS 0.074 m against 0.129 m with factor 1)
@@ -538,6 +543,9 @@ class NMPCController:
         nz = 12 + (nu if self.augmented else 0)
         self.L = _Layout(config.N, nz, nu)
         self._iu = self.L.index_u()
+        # φ, θ of the predicted states z_1 … z_N (bounded by PLAN_ATTITUDE_LIMIT)
+        self._iatt = np.concatenate([np.arange(self.L.z(k).start, self.L.z(k).start + 2) + 3
+                                     for k in range(1, self.L.N + 1)])
         self._f = self._prediction_rhs()
         self.F = rk4_step(self._f, config.dt, config.rk4_substeps, name="nmpc_rk4")  # F(x, u, d)
         self._simulate = self.F.mapaccum("nmpc_rollout", config.N)
@@ -702,10 +710,7 @@ class NMPCController:
             status = f"failed: {exc}".splitlines()[0][:200]
             self.n_failures += 1
             _LOG.warning("NMPC solve failed at t = %.3f s (%s); applying the shifted previous solution", t, status)
-        # a plan whose roll or pitch leaves the physical range (an RTI step from a poor linearisation, e.g.
-        # with a large d̂ in the first second) is no point to linearise the next QP at: linearise along a
-        # simulation of its inputs from the measured state instead (docs/nmpc.md §3)
-        self._reinitialise = failed or not self._plausible(w_sol)
+        self._reinitialise = failed
         if failed:
             w_sol = w_guess if np.all(np.isfinite(w_guess)) else self._cold_start(np.nan_to_num(x))
         u = np.clip(w_sol[self.L.u(0)], self.u_min, self.u_max)
@@ -733,15 +738,6 @@ class NMPCController:
             "disturbance": self.disturbance.copy(),
         }
         return u
-
-    def _plausible(self, w) -> bool:
-        """Whether the plan ``w`` keeps every predicted |φ|, |θ| within :data:`PLAN_ATTITUDE_LIMIT`."""
-        if w is None:
-            return True
-        L = self.L
-        nb = L.nz + L.nu
-        roll_pitch = np.concatenate([w[: L.N * nb].reshape(L.N, nb)[:, 3:5].ravel(), w[L.N * nb + 3:L.N * nb + 5]])
-        return bool(np.all(np.abs(roll_pitch) <= PLAN_ATTITUDE_LIMIT))
 
     def _estimation_applies(self, shift: int, x) -> bool:
         """Whether the own estimator updates d̂ at this sample: a regular period since the last solve."""
@@ -1059,6 +1055,11 @@ class NMPCController:
         ubx[L.z(0)] = z0
         lbx[self._iu] = np.tile(self.u_min, L.N)
         ubx[self._iu] = np.tile(self.u_max, L.N)
+        # the attitude envelope; widened to the measured attitude (plus 0.1 rad) if the vehicle is outside
+        # it, so that the QP stays feasible
+        att = np.tile(np.maximum(PLAN_ATTITUDE_LIMIT, np.abs(x[3:5]) + 0.1), L.N)
+        lbx[self._iatt] = -att
+        ubx[self._iatt] = att
         if self.rate_limit is not None and not self.augmented:
             # |u_0 − u_applied| ≤ ρ dt as a box on u_0, kept inside the force bounds
             step = self.rate_limit * self.config.dt

@@ -12,8 +12,9 @@ step itself). Nothing here re-implements a law, so the engines agree to
 rounding (``tests/test_engines.py``: 1e-9 over every shipped scenario both run, whole missions).
 
 :func:`rovctl.mission.simulate.run` chooses this engine automatically where it applies (:func:`eligible`);
-scenarios that need Python in the loop (the MoorDyn tether, the NMPC, the observer) run on the Python
-engine, and ``engine="compiled"`` says why not.
+a survey flown by the NMPC runs its solver in Python between compiled calls, one per solve
+(:class:`ThrustSurveyLoop`: everything around the solve composed as above); scenarios that need Python in
+the loop (the MoorDyn tether, the observer) run on the Python engine, and ``engine="compiled"`` says why not.
 """
 
 from __future__ import annotations
@@ -29,19 +30,23 @@ from ..control.mrac import MRAC
 from .supervisor import CONDITIONS
 
 __all__ = ["family", "eligible", "SURVEY_VALUE_FIELDS", "warm_key", "ChunkedLoop", "thesis_step_function", "ThesisLoop",
-           "SurveyLoop"]
+           "SurveyLoop", "ThrustSurveyLoop"]
 
 
 def family(s) -> tuple[str | None, str]:
-    """Which compiled family scenario ``s`` belongs to ("thesis" or "survey"), or None and why not.
+    """Which compiled family scenario ``s`` belongs to ("thesis", "survey" or "survey_nmpc"), or None and why not.
 
-    Python stays in the loop for the MoorDyn tether, the NMPC, the observer and excitation manoeuvres;
+    Python stays in the loop for the MoorDyn tether, the observer and excitation manoeuvres;
     the thesis family is waypoint guidance with generalised actuation; the survey family is bottom
-    following with LOS / ILOS guidance, QP/pinv/thesis allocation, thrusters, currents and faults.
+    following with LOS / ILOS guidance, QP/pinv/thesis allocation, thrusters, currents and faults, with the
+    MRAC composed into the step; "survey_nmpc" is the same survey flown by the NMPC, whose solver is called
+    from Python between compiled calls (:class:`ThrustSurveyLoop`).
     """
     common = [
-        (s.controller_type == "mrac", "the NMPC's solver runs in Python" if s.controller_type == "nmpc" else
+        (s.controller_type in ("mrac", "nmpc"),
          f"the {s.controller_type} controller's step Function is not composed into the compiled loop yet"),
+        (s.controller_type != "nmpc" or s.survey is not None,
+         "the NMPC runs on the compiled engine in surveys only (waypoint missions run in Python)"),
         (s.state_source == "true", "the controller uses measurements or the observer (Python in the loop)"),
         (s.plant.umbilical != "moordyn", "the MoorDyn tether runs in Python"),
         (s.tether_force is None,
@@ -68,7 +73,7 @@ def family(s) -> tuple[str | None, str]:
             (s.plant.actuation != "generalised", "a survey with generalised actuation runs in Python"),
             (s.guidance.type in ("los", "ilos"), "a survey with waypoint guidance runs in Python"),
         ]
-        family_name = "survey"
+        family_name = "survey_nmpc" if s.controller_type == "nmpc" else "survey"
     for ok, why in checks:
         if not ok:
             return None, why
@@ -244,7 +249,7 @@ def warm_key(s, kind: str, chunk: int) -> str:
     from .scenario import scenario_to_dict
 
     d = scenario_to_dict(s)
-    if kind == "survey":
+    if kind in ("survey", "survey_thrust"):
         d = _without(d, SURVEY_VALUE_FIELDS)
     h = hashlib.sha256()
     h.update(json.dumps({"kind": kind, "chunk": int(chunk), "source": _source_digest(), "numpy": np.__version__,
@@ -319,6 +324,8 @@ class SurveyLoop:
         runtime objects ``L``, its layouts in ``Z``, ``U`` and ``R`` (nothing compiled)."""
         s, dt = L.s, L.dt
         mrac, act, bottom, sup = L.controller, L.act, L.bottom, L.supervisor
+        # a thrust controller (the NMPC) is not composed: its output enters as the sample's input ``out``
+        thrust = mrac.outputs != "tau"
         n, nb = len(act.chain.names), bottom.sonar.n
         gfn = L.guidance.prepare(dt)
         ifn = L.ilos.prepare(dt) if L.ilos is not None else None
@@ -328,17 +335,21 @@ class SurveyLoop:
             sup._build(dt)
         sfn = sup.function
         afn = act.step_function(dt)
-        nth = mrac.model.n_theta
+        nth = 0 if thrust else mrac.model.n_theta
 
         Z = _Layout()
+        # the MRAC's θ̂ and its held τ_cmd are states of the loop; a thrust controller holds its own in Python
         for name, size in (("x", 12), ("g", gfn.nnz_in(0)), ("gi", ifn.nnz_in(0) if ifn is not None else 0),
-                           ("th", nth), ("b", bfn.nnz_in(0)), ("a", afn.nnz_in(0)),
+                           *(() if thrust else (("th", nth),)), ("b", bfn.nnz_in(0)), ("a", afn.nnz_in(0)),
                            ("vc", 3), ("sv", sfn.nnz_in(0)),
-                           ("ffs", 1), ("tau_cmd", 6)):
+                           ("ffs", 1), *(() if thrust else (("tau_cmd", 6),))):
             Z.add(name, size)
         U = _Layout()
+        # the thrust controller's inputs: its held output (n,) N and its last solve's failure (the supervisor's
+        # "solver" status); the MRAC's underactuated flag is its own law's input, not the NMPC's
+        per_law = (("solver", 1), ("out", n)) if thrust else (("under", 1),)
         for name, size in (("t", 1), ("ping", 1), ("outage", 1), ("noise", nb), ("dropout", nb), ("vc_next", 3),
-                           ("failed", n), ("lateral", 1), ("under", 1), ("act_lost", 1), ("command", 1)):
+                           ("failed", n), ("lateral", 1), *per_law, ("act_lost", 1), ("command", 1)):
             U.add(name, size)
         self.Z, self.U = Z, U
 
@@ -347,8 +358,9 @@ class SurveyLoop:
         pfn = L.plant.period_function
         th_true = ca.MX.sym("theta_true", pfn.sparsity_in(2))
         m_inv = ca.MX.sym("plant_mass_inverse", pfn.sparsity_in(5))
-        mc = [ca.MX.sym("gains", 24), ca.MX.sym("gamma", nth), ca.MX.sym("dead_zone"), ca.MX.sym("sigma"),
-              ca.MX.sym("theta_0", nth), ca.MX.sym("theta_min", nth), ca.MX.sym("theta_max", nth), ca.MX.sym("dt")]
+        mc = [] if thrust else [
+            ca.MX.sym("gains", 24), ca.MX.sym("gamma", nth), ca.MX.sym("dead_zone"), ca.MX.sym("sigma"),
+            ca.MX.sym("theta_0", nth), ca.MX.sym("theta_min", nth), ca.MX.sym("theta_max", nth), ca.MX.sym("dt")]
         values = ca.MX.sym("seabed", bfn.sparsity_in(bfn.n_in() - 1))
         Zs = {k: z[v] for k, v in Z.slices.items()}
         Us = {k: u[v] for k, v in U.slices.items()}
@@ -377,7 +389,8 @@ class SurveyLoop:
         pose_ref = ca.vertcat(x_ctrl[0:6], ca.DM.zeros(22))
         ref_in = ca.if_else(mission0, ref1, pose_ref)
         monitored = ca.DM([1.0 if c in ("altitude_lost", "solver") else 0.0 for c in CONDITIONS])
-        status = ca.vertcat(*[(1 - valid) if c == "altitude_lost" else ca.DM(0.0) for c in CONDITIONS])
+        status = ca.vertcat(*[(1 - valid) if c == "altitude_lost" else Us["solver"] if (thrust and c == "solver")
+                              else ca.DM(0.0) for c in CONDITIONS])
         ffs = ca.fmax(Zs["ffs"], valid)  # the floor is judged from the sonar once a valid estimate was seen
         so = sfn(Zs["sv"], Us["t"], ref_in, x_ctrl, status, monitored, ca.if_else(valid > 0.5, depth_est, 0),
                  valid, ca.if_else(valid > 0.5, alt_est, 0), ffs, Us["act_lost"])
@@ -407,12 +420,18 @@ class SurveyLoop:
         g_next = ca.if_else(mission0, g1, ca.if_else(resume > 0.5, g_r, Zs["g"]))
         gi_next = ca.if_else(mission0, gi1, ca.if_else(resume > 0.5, gi_r, Zs["gi"])) if ifn is not None else Zs["gi"]
 
-        # 4. MRAC, allocation and thrusters
+        # 4. MRAC, allocation and thrusters (a thrust controller: its output, from Python, to the thrusters)
         eta_d, eta_dot_d, eta_ddot_d, nu_d = ref[0:6], ref[6:12], ref[12:18], ref[18:24]
-        tau, th_next, _, _ = mrac.function(x_ctrl, eta_d, eta_dot_d, eta_ddot_d, nu_d, Zs["th"],
-                                                            Us["under"], *mc)
-        a_next, tau_applied, u_thr, rpm = afn(Zs["a"], tau, Us["failed"], Us["command"])
-        tau_cmd = ca.if_else(Us["command"] > 0.5, tau, Zs["tau_cmd"])
+        if thrust:
+            # what the controller is given at this sample, before its call: the state and the reference
+            self.ctrl = ca.Function("survey_controller_inputs", [z, u, th_true, m_inv, values], [x_ctrl, ref],
+                                    ["z", "u", "theta_true", "plant_mass_inverse", "seabed"], ["x_ctrl", "ref"])
+            a_next, tau_applied, u_thr, rpm = afn(Zs["a"], Us["out"], Us["failed"], Us["command"])
+        else:
+            tau, th_next, _, _ = mrac.function(x_ctrl, eta_d, eta_dot_d, eta_ddot_d, nu_d, Zs["th"],
+                                                                Us["under"], *mc)
+            a_next, tau_applied, u_thr, rpm = afn(Zs["a"], tau, Us["failed"], Us["command"])
+            tau_cmd = ca.if_else(Us["command"] > 0.5, tau, Zs["tau_cmd"])
 
         # 5. the row (truth: the true pose against the true seabed), the current, the plant
         on_line = ref[25]
@@ -430,18 +449,26 @@ class SurveyLoop:
         nan = ca.DM(np.nan)
         R = _Layout()
         row_parts = []
+        # the thrust controller's θ̂ (none) and τ_cmd = T u_cmd (Actuation.command, in Python) are not rows
+        adaptive = () if thrust else (("theta", Zs["th"]),)
+        commanded = () if thrust else (("tau_cmd", tau_cmd),)
+        estimate = () if thrust else (("th_next", th_next),)
         for name, expr in (("x", x), ("eta_d", eta_d), ("nu_d", nu_d), ("tau", tau_applied), ("u", u_thr),
-                           ("rpm", rpm), ("theta", Zs["th"]), ("waypoint", ref[24]), ("tau_cmd", tau_cmd),
+                           ("rpm", rpm), *adaptive, ("waypoint", ref[24]), *commanded,
                            ("vc", Zs["vc"][0:2]), ("mode", mode1), ("seabed_depth", depth_true),
                            ("altitude", alt_true), ("altitude_est", ca.if_else(has_est > 0.5, alt_est, nan)),
                            ("altitude_ref", ca.if_else(on_line > 0.5, s.survey.altitude, nan)),
                            ("cross_track", ca.if_else(on_line > 0.5, cross_true, nan)), ("on_line", on_line),
                            ("done", ref[27]), ("finished", finished), ("events", events), ("mode0", mode0),
-                           ("sv_next", sv_next), ("g_next", g_next), ("gi_next", gi_next), ("th_next", th_next),
+                           ("sv_next", sv_next), ("g_next", g_next), ("gi_next", gi_next), *estimate,
                            ("x_next_finite", _all_finite(x_next))):
             R.add(name, expr.numel())
             row_parts.append(expr)
         self.R = R
+        if thrust:
+            z_next = ca.vertcat(x_next, g_next, gi_next, b_next, a_next, vc_next, sv_next, ffs)
+            return ca.Function("survey_thrust_step", [z, u, th_true, m_inv, values], [z_next, ca.vertcat(*row_parts)],
+                               ["z", "u", "theta_true", "plant_mass_inverse", "seabed"], ["z_next", "row"])
         z_next = ca.vertcat(x_next, g_next, gi_next, th_next, b_next, a_next, vc_next, sv_next, ffs, tau_cmd)
         return ca.Function("survey_step", [z, u, th_true, m_inv, *mc, values], [z_next, ca.vertcat(*row_parts)],
                            ["z", "u", "theta_true", "plant_mass_inverse", "gains", "gamma", "dead_zone", "sigma", "theta_0", "theta_min",
@@ -451,6 +478,58 @@ class SurveyLoop:
         """Advance ``chunk`` samples with their inputs ``u`` (nu × chunk); return their rows (chunk × nr)."""
         self.z, rows = self.loop.run_chunk(self.z, u)
         return rows
+
+
+class ThrustSurveyLoop(SurveyLoop):
+    """A survey flown by a thrust controller (the NMPC) on the compiled engine between its solves.
+
+    The period step is :meth:`SurveyLoop.compose`'s with the controller's call taken out: the controller's
+    output (thruster forces, N) enters as the sample's input ``out`` and goes through the same actuation
+    Function (:meth:`rovctl.mission.loop.Actuation.step_function`, which holds it from a thrust instant), and
+    its last solve's failure enters as the supervisor's ``solver`` status. One compiled call
+    (:meth:`advance`) runs the ``thrust_every`` samples from "just after the controller of sample k" — the
+    command of sample k sent — to "just before the controller of sample k + thrust_every": it returns their
+    rows and what the controller is given there, the true state x_ctrl (12,) and the reference vector
+    (:data:`rovctl.guidance.reference.REFERENCE_NAMES`) — the step's own bottom following, guidance and
+    supervisor of that sample (its rows come from the next call, which recomputes them from the same
+    state and inputs). Python calls the controller between the calls, as the Python engine does.
+    """
+
+    NAME = "rovctl_survey_thrust_loop"
+
+    def __init__(self, L):
+        chunk = int(L.thrust_every)
+        self.L = L
+        self.dt = L.dt
+        act, bottom, sup = L.act, L.bottom, L.supervisor
+        constants = [L.plant.theta, L.plant.mass_inverse, bottom.values_input(L.seabed)]
+        key = warm_key(L.s, "survey_thrust", chunk)
+        path = _warm_path(self.NAME, key)
+        record = json.loads(path.read_text()) if path.exists() else None
+        self.loop = ChunkedLoop.load(record["loop"], constants) if record is not None else None
+        if self.loop is not None:
+            self.Z, self.U, self.R = (_Layout.from_pairs(record[k]) for k in ("Z", "U", "R"))
+        else:
+            step = self.compose(L)
+            self.loop = ChunkedLoop(self.NAME, step, constants, chunk, shared=True, tail=self.ctrl)
+            write_text(path, json.dumps({"loop": self.loop.record(), "Z": self.Z.pairs(), "U": self.U.pairs(),
+                                         "R": self.R.pairs()}))
+        self.chunk = self.loop.chunk
+        vc0 = L.current.velocity if L.current is not None else np.zeros(3)
+        gi0 = L.ilos.state if L.ilos is not None else np.zeros(0)
+        self.z = np.concatenate([L.plant.x, L.guidance.state, gi0, bottom.state, act.state, vc0, sup.state, [0.0]])
+        if self.z.size != self.Z.size:
+            raise RuntimeError(f"the survey loop's state has {self.z.size} entries, its library {self.Z.size}")
+
+    def start(self, u) -> tuple[np.ndarray, np.ndarray]:
+        """What the controller is given at the run's first sample (inputs ``u``' first column): (x_ctrl, ref)."""
+        return self.loop.tail_first(self.z, u)
+
+    def advance(self, u) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Run ``chunk`` samples from a command just sent (``u``: nu × (chunk + 1), the last column the next
+        controller sample's inputs): (rows chunk × nr, x_ctrl, ref) of the next controller sample."""
+        self.z, rows, x_ctrl, ref = self.loop.run_chunk(self.z, u)
+        return rows, x_ctrl, ref
 
 
 def _all_finite(v):
@@ -477,18 +556,29 @@ class ChunkedLoop:
         Values of ``step``'s inputs after ``u``, fixed for the run.
     chunk : int
         Samples per compiled call (memory: ``chunk × (nu + nr)`` doubles, whatever the duration).
+    shared : bool
+        The constants by reference (a chain of calls) rather than copied per sample (a ``mapaccum``).
+    tail : casadi.Function, optional
+        ``tail(z, u, *constants) -> outputs`` evaluated at the sample after the chunk (``u`` then has
+        ``chunk + 1`` columns) and returned after the rows: what Python needs before the next call (e.g. the
+        NMPC's state and reference, :class:`ThrustSurveyLoop`). Part of the cache key only when given.
     """
 
-    def __init__(self, name: str, step: ca.Function, constants, chunk: int = 1000, shared: bool = False):
+    def __init__(self, name: str, step: ca.Function, constants, chunk: int = 1000, shared: bool = False,
+                 tail: ca.Function | None = None):
         import hashlib
 
         self.chunk = int(chunk)
         self.n_z, self.n_u, self.n_row = step.size1_in(0), step.size1_in(1), step.size1_out(1)
+        self.tail = tail is not None
         digest = hashlib.sha256(step.serialize().encode()).hexdigest()
+        key = {"step": digest, "chunk": self.chunk, "shared": shared}
+        if tail is not None:
+            key["tail"] = hashlib.sha256(tail.serialize().encode()).hexdigest()
 
         def build() -> ca.Function:
             z0 = ca.MX.sym("z0", self.n_z)
-            u = ca.MX.sym("u", self.n_u, self.chunk)
+            u = ca.MX.sym("u", self.n_u, self.chunk + self.tail)
             params = [ca.MX.sym(step.name_in(i), step.sparsity_in(i)) for i in range(2, step.n_in())]
             if shared:
                 # every sample reads the same constants (a seabed of any size) through one pointer: a chain of
@@ -502,10 +592,18 @@ class ChunkedLoop:
                 acc = step.mapaccum(f"{name}_acc", self.chunk)
                 zs, rows = acc(z0, u, *[ca.repmat(p, 1, self.chunk) for p in params])
                 z_end = zs[:, -1]
-            return ca.Function(f"{name}_chunk", [z0, u] + params, [z_end, rows],
-                               ["z0", "u"] + [step.name_in(i) for i in range(2, step.n_in())], ["z_end", "rows"])
+            names_in = ["z0", "u"] + [step.name_in(i) for i in range(2, step.n_in())]
+            if tail is None:
+                return ca.Function(f"{name}_chunk", [z0, u] + params, [z_end, rows], names_in, ["z_end", "rows"])
+            # the tail at the sample after the chunk (its inputs: u's last column); ``first`` = 1: at the chunk's
+            # first sample instead (the run's start, where nothing precedes it; the chain's outputs are unused)
+            first = ca.MX.sym("first")
+            tail_out = tail(ca.if_else(first > 0.5, z0, z_end), ca.if_else(first > 0.5, u[:, 0], u[:, self.chunk]),
+                            *params)
+            return ca.Function(f"{name}_chunk", [z0, u] + params + [first], [z_end, rows, *tail_out],
+                               names_in + ["first"], ["z_end", "rows"] + [tail.name_out(i) for i in range(tail.n_out())])
 
-        self._native = cached_native(name, {"step": digest, "chunk": self.chunk, "shared": shared}, build, exact=True)
+        self._native = cached_native(name, key, build, exact=True)
         self.library = self._native.library
         for i, v in enumerate(constants, start=2):
             self._native.set_input(i, np.asarray(v, float))
@@ -520,6 +618,7 @@ class ChunkedLoop:
             return None
         self = cls.__new__(cls)
         self.chunk, self.n_z, self.n_u, self.n_row = (int(record[k]) for k in ("chunk", "n_z", "n_u", "n_row"))
+        self.tail = bool(record.get("tail", False))
         self._native, self.library = native, record["library"]
         for i, v in enumerate(constants, start=2):
             self._native.set_input(i, np.asarray(v, float))
@@ -527,13 +626,31 @@ class ChunkedLoop:
 
     def record(self) -> dict:
         """What :meth:`load` needs: the library and the sizes."""
-        return {"library": str(self.library), "chunk": self.chunk, "n_z": self.n_z, "n_u": self.n_u,
-                "n_row": self.n_row}
+        record = {"library": str(self.library), "chunk": self.chunk, "n_z": self.n_z, "n_u": self.n_u,
+                  "n_row": self.n_row}
+        if self.tail:
+            record["tail"] = True
+        return record
 
     def run_chunk(self, z, u) -> tuple[np.ndarray, np.ndarray]:
         """Advance ``chunk`` samples from state ``z`` with inputs ``u`` (nu × chunk): (z_end, rows chunk × nr).
 
         ``rows`` is the transpose of one copy of the library's (nr × chunk, column-major) output buffer, which
-        the next call overwrites: C-contiguous, no second copy."""
-        z_end, rows = self._native.call_first(np.asarray(z, float), np.ravel(np.asarray(u, float), order="F"))
-        return z_end.ravel().copy(), np.array(rows, order="F").reshape(self.n_row, self.chunk, order="F").T
+        the next call overwrites: C-contiguous, no second copy. With a ``tail``, ``u`` has one more column
+        (the next sample's inputs) and the tail's outputs follow, each a copy (1-D)."""
+        out = self._native.call_first(np.asarray(z, float), np.ravel(np.asarray(u, float), order="F"))
+        z_end, rows = out[0], out[1]
+        rows = np.array(rows, order="F").reshape(self.n_row, self.chunk, order="F").T
+        if not self.tail:
+            return z_end.ravel().copy(), rows
+        return (z_end.ravel().copy(), rows) + tuple(np.array(o).ravel() for o in out[2:])
+
+    def tail_first(self, z, u) -> tuple:
+        """The tail's outputs at the chunk's first sample (state ``z``, ``u``'s first column), nothing advanced."""
+        first = self._native.n_in - 1
+        self._native.set_input(first, 1.0)
+        try:
+            out = self._native.call_first(np.asarray(z, float), np.ravel(np.asarray(u, float), order="F"))
+        finally:
+            self._native.set_input(first, 0.0)
+        return tuple(np.array(o).ravel() for o in out[2:])

@@ -160,7 +160,9 @@ def run(scenario: Scenario, progress: bool = False, native: bool = True, engine:
         Use compiled code for the plant and the controller (the CasADi VM otherwise).
     engine : {"auto", "python", "compiled"}
         ``"compiled"`` fuses guidance, MRAC and plant into one compiled CasADi loop
-        (:mod:`rovctl.mission.compiled`; thesis-simulation scenarios only); ``"auto"`` uses it where it applies.
+        (:mod:`rovctl.mission.compiled`: the thesis-simulation and survey families; a survey flown by the NMPC
+        calls its solver from Python between compiled calls); ``"auto"`` uses it where it applies,
+        ``"python"`` steps the runtime objects one by one.
     warn : callable, optional
         Called with each one-line warning of :func:`preflight` before the run starts.
 
@@ -181,7 +183,8 @@ def run(scenario: Scenario, progress: bool = False, native: bool = True, engine:
 
         name, why = family(scenario)
         if name is not None:
-            runner = _run_compiled if name == "thesis" else _run_compiled_survey
+            runner = {"thesis": _run_compiled, "survey": _run_compiled_survey,
+                      "survey_nmpc": _run_compiled_thrust_survey}[name]
             return _apart_from_compile(runner(scenario, progress), compile_seconds(thread=True) - built)
         if engine == "compiled":
             raise InputError(f"the compiled loop does not apply to this scenario: {why}", scenario.source)
@@ -331,6 +334,7 @@ class _FailureSchedule:
         ilos_active = isinstance(L.guidance, IntegralLOSGuidance)
         switch = L.ilos is not None  # a shadow ILOS waits for a failure that takes sway
         self.points = [(0, mask.copy(), 0.0, under)]  # (first sample, failed mask, lateral, under)
+        self.due: list = []  # (sample, thruster) of each failure after the start, in the Python engine's order
         self.lost_at: dict = {}
         self.lost: list = []
         self.lost_why: dict = {}
@@ -353,6 +357,7 @@ class _FailureSchedule:
             k = max(0, int(math.ceil((tf - 1e-9) / dt)) - 1)
             while k * dt + 1e-9 < tf:
                 k += 1
+            self.due.append((k, name))
             mask[names.index(name)] = 1.0
             if sway_lost(chain.T, mask > 0.5):
                 under = 1.0
@@ -423,8 +428,7 @@ def _run_compiled_survey(s: Scenario, progress: bool) -> RunResult:
     loop = SurveyLoop(L)
     n_max = int(np.floor(s.duration / dt + 1e-9)) + 1
     faults = _FailureSchedule(L)
-    lost = faults.lost
-    bottom, U, R = L.bottom, loop.U, loop.R
+    U, R = loop.U, loop.R
     n_chunk = loop.chunk
     bar = None
     if progress:
@@ -436,27 +440,7 @@ def _run_compiled_survey(s: Scenario, progress: bool) -> RunResult:
     loop0 = time.perf_counter()
     try:
         while n < stop:
-            k = np.arange(n, n + n_chunk)
-            t = k * dt
-            u = np.zeros((U.size, n_chunk))
-            inside = k < n_max
-            u[U["t"]] = t
-            ping = (k % bottom.every == 0) & inside
-            u[U["ping"]] = ping
-            u[U["outage"]] = s.faults.sonar_out(t)
-            n_ping = int(np.count_nonzero(ping))
-            if n_ping:
-                noise, dropout = bottom.draw(n_ping)
-                u[U["noise"].start:U["noise"].stop, ping] = noise.T
-                u[U["dropout"].start:U["dropout"].stop, ping] = dropout.T
-            if L.current is not None:  # v_c(t + dt) of each sample, stepped by the current itself
-                u[U["vc_next"]] = L.current.steps(dt, n_chunk)
-            failed, lateral, under, act_lost = faults.block(n, n + n_chunk)
-            u[U["failed"]] = failed.T
-            u[U["lateral"]] = lateral
-            u[U["under"]] = under
-            u[U["act_lost"]] = np.where(inside, act_lost, 0.0)
-            u[U["command"]] = (k % L.thrust_every == 0)
+            u = _survey_inputs(L, U, faults, n, n_chunk, n_max)
             rows = loop.run_chunk(u)
             chunks.append(rows)
             # the Python engine's stops, in its order: supervisor finished, mission done + settle, divergence
@@ -469,6 +453,143 @@ def _run_compiled_survey(s: Scenario, progress: bool) -> RunResult:
             bar.close(min(n, stop) * dt)
     rows = np.vstack(chunks)[:stop]
     loop_time = time.perf_counter() - loop0
+    theta_names = L.ctrl_model.theta_names
+    return _survey_result(L, R, faults, rows, theta_names, loop_time, wall0, rows[-1, R["th_next"]].copy(), 0)
+
+
+def _run_compiled_thrust_survey(s: Scenario, progress: bool) -> RunResult:
+    """A survey flown by the NMPC: its solve in Python, everything around it in one compiled call per solve.
+
+    The Python engine's loop (:func:`_run_python`) split at the controller: at each solve sample k (every
+    ``thrust_every`` samples) the failures due by then are told to the controller (``set_failed``, and
+    ``set_underactuated`` when sway is lost, as the Python engine does at the failure's sample — nothing else
+    touches the controller in between), the unchanged controller is called with the true state and the
+    reference that the compiled call returned, its output is commanded (:meth:`Actuation.command`: the log's
+    τ_cmd = T u) and enters the next call (:meth:`rovctl.mission.compiled.ThrustSurveyLoop.advance`) with its
+    ``info["failed"]`` — the supervisor's "solver" status from the next sample on (sample k itself saw the
+    previous solve's).
+    """
+    from ..guidance.reference import reference_from_vector
+    from .compiled import ThrustSurveyLoop
+
+    wall0 = time.perf_counter()
+    L = _assemble(s, native=False)
+    dt, m = L.dt, L.thrust_every
+    loop = ThrustSurveyLoop(L)
+    n_max = int(np.floor(s.duration / dt + 1e-9)) + 1
+    faults = _FailureSchedule(L)
+    controller, act = L.controller, L.act
+    U, R = loop.U, loop.R
+    i_out, i_solver = U["out"], U["solver"].start
+    flags = [R[k].start for k in ("finished", "done", "mode", "x_next_finite")]
+    due = list(faults.due)
+    block = 400  # samples of inputs drawn at a time (the draws' order is the samples', whatever the block)
+    buf, b0 = _survey_inputs(L, U, faults, 0, block, n_max), 0
+
+    def inputs(k: int) -> np.ndarray:  # samples k … k + m: the call's and the next solve sample's
+        nonlocal buf, b0
+        while k + m + 1 > b0 + buf.shape[1]:
+            more = _survey_inputs(L, U, faults, b0 + buf.shape[1], block, n_max)
+            buf, b0 = np.hstack([buf[:, k - b0:], more]), k
+        return buf[:, k - b0:k - b0 + m + 1].copy()
+
+    bar = None
+    if progress:
+        from .progress import MissionBar
+
+        bar = MissionBar(s, L.guidance)  # over the planned mission, not the duration bound
+    chunks, tau_cmd, solves = [], [], []
+    n, stop, done_at, solver_failures, failed_before = 0, n_max, None, 0, 0.0
+    settle = s.settle_time if s.stop_when_done else None
+    loop0 = time.perf_counter()
+    try:
+        x_ctrl, ref = loop.start(inputs(0))
+        while n < stop:
+            while due and due[0][0] <= n:  # failures due by this solve, in the Python engine's calls
+                name = due.pop(0)[1]
+                act.fail(name)
+                controller.set_failed(tuple(sorted(set(controller.failed) | {name})))
+                if sway_lost(act.chain.T, act.chain.failed):
+                    controller.set_underactuated(True)
+            tc0 = time.perf_counter()
+            out = controller.step(n * dt, x_ctrl, reference_from_vector(ref))
+            act.command(out)
+            t_compute = time.perf_counter() - tc0
+            info = controller.info
+            failed = bool(info.get("failed", False))
+            solver_failures += int(failed)
+            solves.append((info.get("solve_time_s", t_compute), float(failed)))
+            tau_cmd.append(act.tau_cmd.copy())
+            u = inputs(n)
+            u[i_out] = np.asarray(out, float)[:, None]
+            u[i_solver] = float(failed)
+            u[i_solver, 0] = failed_before  # sample n's supervisor saw the previous solve
+            failed_before = float(failed)
+            rows, x_ctrl, ref = loop.advance(u)
+            chunks.append(rows)
+            # the Python engine's stops, in its order: supervisor finished, mission done + settle, divergence
+            # (worked out by _first_stop once any of them is in sight: a few samples per call, ~0.25 ms of numpy)
+            if done_at is not None or any(fin > 0.5 or (done > 0.5 and mode < 0.5) or ok < 0.5
+                                          for fin, done, mode, ok in rows[:, flags].tolist()):
+                stop, done_at = _first_stop(rows, R, n, stop, done_at, dt, settle)
+            n += m
+            if bar is not None:
+                bar.to(min(n, stop) * dt)
+    finally:
+        if bar is not None:
+            bar.close(min(n, stop) * dt)
+    rows = np.vstack(chunks)[:stop]
+    loop_time = time.perf_counter() - loop0
+    nrow = rows.shape[0]
+
+    def fill(log, ci):  # held τ_cmd of each solve; the solve columns at solve samples only (NaN between)
+        i = ci["tau_cmd_X"]
+        log[:, i:i + 6] = np.repeat(np.asarray(tau_cmd), m, axis=0)[:nrow]
+        j = ci["solve_time_s"]
+        log[:, j:j + 2] = np.nan
+        log[::m, j:j + 2] = np.asarray(solves)[:-(-nrow // m)]
+
+    return _survey_result(L, R, faults, rows, (), loop_time, wall0, getattr(controller, "theta_hat", None),
+                          solver_failures, fill)
+
+
+def _survey_inputs(L: "_Loop", U, faults: "_FailureSchedule", n: int, m: int, n_max: int) -> np.ndarray:
+    """The survey loop's inputs (layout ``U``) of samples n … n + m − 1, (U.size, m): the sonar's draws by ping
+    and the current's samples drawn by their objects in the Python engine's order, the faults' schedule,
+    the thrust instants (samples from ``n_max`` on, beyond the duration, draw no pings)."""
+    s, dt, bottom = L.s, L.dt, L.bottom
+    k = np.arange(n, n + m)
+    t = k * dt
+    u = np.zeros((U.size, m))
+    inside = k < n_max
+    u[U["t"]] = t
+    ping = (k % bottom.every == 0) & inside
+    u[U["ping"]] = ping
+    u[U["outage"]] = s.faults.sonar_out(t)
+    n_ping = int(np.count_nonzero(ping))
+    if n_ping:
+        noise, dropout = bottom.draw(n_ping)
+        u[U["noise"].start:U["noise"].stop, ping] = noise.T
+        u[U["dropout"].start:U["dropout"].stop, ping] = dropout.T
+    if L.current is not None:  # v_c(t + dt) of each sample, stepped by the current itself
+        u[U["vc_next"]] = L.current.steps(dt, m)
+    failed, lateral, under, act_lost = faults.block(n, n + m)
+    u[U["failed"]] = failed.T
+    u[U["lateral"]] = lateral
+    if "under" in U:  # the MRAC's underactuated law (a thrust controller is told in Python)
+        u[U["under"]] = under
+    u[U["act_lost"]] = np.where(inside, act_lost, 0.0)
+    u[U["command"]] = (k % L.thrust_every == 0)
+    return u
+
+
+def _survey_result(L: "_Loop", R, faults: "_FailureSchedule", rows, theta_names, loop_time: float, wall0: float,
+                   theta_hat, solver_failures: int, fill=None) -> RunResult:
+    """A compiled survey's run from its rows (layout ``R``): the objects left where the Python engine leaves
+    them, the supervisor's events decoded, the log, the metrics. ``fill(log, ci)`` writes the columns the
+    rows do not hold (a thrust controller's τ_cmd and its solves; ``ci``: column indices by name)."""
+    s, dt, bottom = L.s, L.dt, L.bottom
+    lost = faults.lost
     nrow = rows.shape[0]
     # the objects end where the Python engine leaves them
     L.guidance.state = rows[-1, R["g_next"]].copy()
@@ -486,32 +607,35 @@ def _run_compiled_survey(s: Scenario, progress: bool) -> RunResult:
             sup.decode(j * dt, codes, rows[j, R["sv_next"]], int(rows[j, R["mode0"]][0]))
     sup.state = rows[-1, R["sv_next"]].copy()
     sup.finished = bool(rows[-1, R["finished"]][0] > 0.5)
-    theta_names = L.ctrl_model.theta_names
     cols, thr = _columns(s, theta_names, observer=False)
     log = np.full((nrow, len(cols)), np.nan)
     ci = {c: i for i, c in enumerate(cols)}
     log[:, 0] = np.arange(nrow) * dt
-    nth, nt = len(theta_names), len(thr)
+    nt = len(thr)
     for col, seg, width in (("x", "x", 12), ("x_d", "eta_d", 6), ("u_d", "nu_d", 6), ("tau_X", "tau", 6),
                             (f"u_{thr[0]}", "u", nt), (f"rpm_{thr[0]}", "rpm", nt),
-                            (f"theta_hat_{theta_names[0]}", "theta", nth), ("waypoint", "waypoint", 1),
-                            ("tau_cmd_X", "tau_cmd", 6), ("current_n", "vc", 2), ("mode", "mode", 1),
+                            (f"theta_hat_{theta_names[0]}" if theta_names else None, "theta", len(theta_names)),
+                            ("waypoint", "waypoint", 1), ("tau_cmd_X", "tau_cmd", 6), ("current_n", "vc", 2),
+                            ("mode", "mode", 1),
                             ("seabed_depth", "seabed_depth", 1), ("altitude", "altitude", 1),
                             ("altitude_est", "altitude_est", 1), ("altitude_ref", "altitude_ref", 1),
                             ("cross_track", "cross_track", 1), ("on_line", "on_line", 1)):
-        log[:, ci[col]:ci[col] + width] = rows[:, R[seg]]
+        if seg in R:  # a thrust controller's loop has no θ̂ and no τ_cmd rows
+            log[:, ci[col]:ci[col] + width] = rows[:, R[seg]]
     log[:, ci["tau_ext_X"]:ci["tau_ext_Z"] + 1] = 0.0
     log[:, ci["solver_failed"]] = 0.0
+    if fill is not None:
+        fill(log, ci)
     log[:, ci["saturated"]] = saturation_from_log(log, cols, s, faults.block(0, nrow)[0])
     wall = time.perf_counter() - wall0
     coverage = coverage_from_log(log, cols, s, L.seabed)
     metrics = compute_metrics(log, cols, *_waypoint_counts(guidance), wall, coverage)
-    metrics.update({"engine": "compiled", "loop_time_s": loop_time, "solver_failures": 0,
+    metrics.update({"engine": "compiled", "loop_time_s": loop_time, "solver_failures": int(solver_failures),
                     "sensor_dropouts": L.sensors.n_dropouts,
                     "diverged": bool(rows[-1, R["x_next_finite"]][0] < 0.5)})
     metrics.update(sonar_metrics(np.concatenate(bottom.dropped), log.shape[0], bottom.every, bottom.sonar.n))
     _supervision_metrics(metrics, log, cols, sup, s, dt)
-    return RunResult(scenario=s, columns=cols, data=log, metrics=metrics, theta_hat=rows[-1, R["th_next"]].copy(),
+    return RunResult(scenario=s, columns=cols, data=log, metrics=metrics, theta_hat=theta_hat,
                      theta_names=tuple(theta_names),
                      extra={"coverage": coverage, "seabed": L.seabed, "lines": L.lines, "theta_true": L.theta_true,
                             "guidance": guidance, "events": list(sup.events)})
