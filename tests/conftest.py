@@ -249,3 +249,15 @@ def engine_disagreements(a_run, b_run, wall_nan_pattern: bool = False) -> list:
         if err > 1e-9 * scale:
             bad.append(f"{name}: {err:.3g} (scale {scale:.3g})")
     return bad
+
+
+#: one change of each value field (rovctl.mission.compiled.SURVEY_VALUE_FIELDS) away from a survey scenario
+SURVEY_VALUE_CHANGES = {
+    ("scenario", "name"): {"scenario": {"name": "renamed"}},
+    ("scenario", "description"): {"scenario": {"description": "another text"}},
+    ("scenario", "seed"): {"scenario": {"seed": 7}},
+    ("plant", "parameter_error"): {"plant": {"parameter_error": 0.4}},
+    ("plant", "theta"): {"plant": {"theta": {"zgW_minus_zbB": 1000.0, "M_11": 500.0}}},
+    ("current",): {"current": {"speed": 0.0, "direction_deg": 200.0, "speed_std": 0.05, "direction_std_deg": 10.0}},
+    ("sensors", "sonar", "dropout_probability"): {"sensors": {"sonar": {"dropout_probability": 0.0}}},
+}

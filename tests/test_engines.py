@@ -21,7 +21,7 @@ from rovctl.mission.compiled import eligible
 from rovctl.mission.scenario import load_scenario
 from rovctl.mission.simulate import run
 
-from conftest import engine_disagreements
+from conftest import SURVEY_VALUE_CHANGES, engine_disagreements
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((ROOT / "scenarios").glob("*.toml"))
@@ -104,18 +104,6 @@ def test_the_same_scenario_again_loads_its_library_without_building_the_step(mon
     assert compiled.warm_key(other, "survey", compiled.SurveyLoop.CHUNK) != key
 
 
-# one change of each value field (compiled.SURVEY_VALUE_FIELDS) away from scenarios/survey.toml
-_VALUE_CHANGES = {
-    ("scenario", "name"): {"scenario": {"name": "renamed"}},
-    ("scenario", "description"): {"scenario": {"description": "another text"}},
-    ("scenario", "seed"): {"scenario": {"seed": 7}},
-    ("plant", "parameter_error"): {"plant": {"parameter_error": 0.4}},
-    ("plant", "theta"): {"plant": {"theta": {"zgW_minus_zbB": 1000.0, "M_11": 500.0}}},
-    ("current",): {"current": {"speed": 0.0, "direction_deg": 200.0, "speed_std": 0.05, "direction_std_deg": 10.0}},
-    ("sensors", "sonar", "dropout_probability"): {"sensors": {"sonar": {"dropout_probability": 0.0}}},
-}
-
-
 def _step_digest(scenario) -> str:
     import hashlib
 
@@ -134,11 +122,11 @@ def test_value_fields_change_the_step_s_values_not_its_graph():
     must change it — otherwise the digest would not be a witness."""
     from rovctl.mission import compiled
 
-    assert set(_VALUE_CHANGES) == set(compiled.SURVEY_VALUE_FIELDS)
+    assert set(SURVEY_VALUE_CHANGES) == set(compiled.SURVEY_VALUE_FIELDS)
     path = ROOT / "scenarios" / "survey.toml"
     base = load_scenario(path)
     base_digest, base_key = _step_digest(base), compiled.warm_key(base, "survey", compiled.SurveyLoop.CHUNK)
-    for field, over in _VALUE_CHANGES.items():
+    for field, over in SURVEY_VALUE_CHANGES.items():
         changed = load_scenario(path, overrides=over)
         assert compiled.warm_key(changed, "survey", compiled.SurveyLoop.CHUNK) == base_key, field
         assert _step_digest(changed) == base_digest, f"{field} changes the compiled step's graph"

@@ -23,7 +23,7 @@ from rovctl.mission.compiled import family
 from rovctl.mission.scenario import load_scenario
 from rovctl.mission.simulate import run
 
-from conftest import engine_disagreements
+from conftest import SURVEY_VALUE_CHANGES, engine_disagreements
 
 ROOT = Path(__file__).resolve().parents[1]
 SURVEY = ROOT / "scenarios" / "survey.toml"
@@ -111,18 +111,6 @@ def test_solver_failures_are_counted_logged_and_supervised_as_in_python(monkeypa
     assert any("NMPC solves failed" in str(e) for e in fast.extra["events"]), fast.extra["events"]
 
 
-# one change of each value field (compiled.SURVEY_VALUE_FIELDS) away from the NMPC survey
-_VALUE_CHANGES = {
-    ("scenario", "name"): {"scenario": {"name": "renamed"}},
-    ("scenario", "description"): {"scenario": {"description": "another text"}},
-    ("scenario", "seed"): {"scenario": {"seed": 7}},
-    ("plant", "parameter_error"): {"plant": {"parameter_error": 0.4}},
-    ("plant", "theta"): {"plant": {"theta": {"zgW_minus_zbB": 1000.0, "M_11": 500.0}}},
-    ("current",): {"current": {"speed": 0.0, "direction_deg": 200.0, "speed_std": 0.05, "direction_std_deg": 10.0}},
-    ("sensors", "sonar", "dropout_probability"): {"sensors": {"sonar": {"dropout_probability": 0.0}}},
-}
-
-
 def test_value_fields_change_the_thrust_step_s_values_not_its_graph():
     """``warm_key(..., "survey_thrust", ...)`` leaves out the value fields as the MRAC survey's does, so a
     campaign's NMPC sample loads its library without building the step: right only if no such field changes
@@ -138,11 +126,11 @@ def test_value_fields_change_the_thrust_step_s_values_not_its_graph():
         step = loop.compose(_assemble(sc, native=False))
         return hashlib.sha256((step.serialize() + loop.ctrl.serialize()).encode()).hexdigest()
 
-    assert set(_VALUE_CHANGES) == set(compiled.SURVEY_VALUE_FIELDS)
+    assert set(SURVEY_VALUE_CHANGES) == set(compiled.SURVEY_VALUE_FIELDS)
     nmpc = {"controller": {"type": "nmpc"}}
     base = load_scenario(SURVEY, overrides=nmpc)
     base_digest, base_key = digest(base), compiled.warm_key(base, "survey_thrust", 2)
-    for field, over in _VALUE_CHANGES.items():
+    for field, over in SURVEY_VALUE_CHANGES.items():
         changed = load_scenario(SURVEY, overrides={**nmpc, **over})
         assert compiled.warm_key(changed, "survey_thrust", 2) == base_key, field
         assert digest(changed) == base_digest, f"{field} changes the compiled thrust step's graph"

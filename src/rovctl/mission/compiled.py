@@ -293,11 +293,15 @@ class SurveyLoop:
         chunk = self.CHUNK if chunk is None else int(chunk)
         self.L = L
         self.dt = L.dt
-        mrac, act, bottom, sup = L.controller, L.act, L.bottom, L.supervisor
+        mrac, bottom = L.controller, L.bottom
         constants = [L.plant.theta, L.plant.mass_inverse, *mrac._constants(), bottom.values_input(L.seabed)]
-        # the same scenario again: its library, found without building the step (warm_key)
-        key = warm_key(L.s, "survey", chunk)
-        path = _warm_path(self.NAME, key)
+        self._load_or_build(L, "survey", chunk, constants)
+        self._initial_state(L, [mrac.theta_hat], [np.zeros(6)])
+
+    def _load_or_build(self, L, kind: str, chunk: int, constants) -> None:
+        """The scenario's library: recorded under :func:`warm_key` (the same scenario again, found without
+        building the step), else composed, compiled (or fetched by the step's digest) and recorded."""
+        path = _warm_path(self.NAME, warm_key(L.s, kind, chunk))
         record = json.loads(path.read_text()) if path.exists() else None
         self.loop = ChunkedLoop.load(record["loop"], constants) if record is not None else None
         if self.loop is not None:
@@ -307,10 +311,14 @@ class SurveyLoop:
             write_text(path, json.dumps({"loop": self.loop.record(), "Z": self.Z.pairs(), "U": self.U.pairs(),
                                          "R": self.R.pairs()}))
         self.chunk = self.loop.chunk
+
+    def _initial_state(self, L, adaptive, held) -> None:
+        """z at the run's start, in the layout ``Z`` (``adaptive``: the controller's states after the ILOS's;
+        ``held``: the loop's held command after the floor flag)."""
         vc0 = L.current.velocity if L.current is not None else np.zeros(3)
         gi0 = L.ilos.state if L.ilos is not None else np.zeros(0)
-        self.z = np.concatenate([L.plant.x, L.guidance.state, gi0, mrac.theta_hat, bottom.state, act.state, vc0,
-                                 sup.state, [0.0], np.zeros(6)])
+        self.z = np.concatenate([L.plant.x, L.guidance.state, gi0, *adaptive, L.bottom.state, L.act.state, vc0,
+                                 L.supervisor.state, [0.0], *held])
         if self.z.size != self.Z.size:
             raise RuntimeError(f"the survey loop's state has {self.z.size} entries, its library {self.Z.size}")
 
@@ -498,28 +506,15 @@ class ThrustSurveyLoop(SurveyLoop):
     NAME = "rovctl_survey_thrust_loop"
 
     def __init__(self, L):
-        chunk = int(L.thrust_every)
         self.L = L
         self.dt = L.dt
-        act, bottom, sup = L.act, L.bottom, L.supervisor
-        constants = [L.plant.theta, L.plant.mass_inverse, bottom.values_input(L.seabed)]
-        key = warm_key(L.s, "survey_thrust", chunk)
-        path = _warm_path(self.NAME, key)
-        record = json.loads(path.read_text()) if path.exists() else None
-        self.loop = ChunkedLoop.load(record["loop"], constants) if record is not None else None
-        if self.loop is not None:
-            self.Z, self.U, self.R = (_Layout.from_pairs(record[k]) for k in ("Z", "U", "R"))
-        else:
-            step = self.compose(L)
-            self.loop = ChunkedLoop(self.NAME, step, constants, chunk, shared=True, tail=self.ctrl)
-            write_text(path, json.dumps({"loop": self.loop.record(), "Z": self.Z.pairs(), "U": self.U.pairs(),
-                                         "R": self.R.pairs()}))
-        self.chunk = self.loop.chunk
-        vc0 = L.current.velocity if L.current is not None else np.zeros(3)
-        gi0 = L.ilos.state if L.ilos is not None else np.zeros(0)
-        self.z = np.concatenate([L.plant.x, L.guidance.state, gi0, bottom.state, act.state, vc0, sup.state, [0.0]])
-        if self.z.size != self.Z.size:
-            raise RuntimeError(f"the survey loop's state has {self.z.size} entries, its library {self.Z.size}")
+        constants = [L.plant.theta, L.plant.mass_inverse, L.bottom.values_input(L.seabed)]
+        self._load_or_build(L, "survey_thrust", int(L.thrust_every), constants)
+        self._initial_state(L, [], [])
+
+    def _build(self, L, chunk: int, constants) -> None:
+        step = self.compose(L)
+        self.loop = ChunkedLoop(self.NAME, step, constants, chunk, shared=True, tail=self.ctrl)
 
     def start(self, u) -> tuple[np.ndarray, np.ndarray]:
         """What the controller is given at the run's first sample (inputs ``u``' first column): (x_ctrl, ref)."""
