@@ -335,6 +335,10 @@ def test_heading_error_is_wrapped(params):
 
 
 def test_solver_failure_falls_back_to_the_shifted_plan(model, caplog, monkeypatch):
+    from rovctl.control import nmpc
+
+    # the fallback itself: no retry in HPIPM's robust mode (its own test below)
+    monkeypatch.setattr(nmpc, "RETRY_ROBUST", False)
     ctrl = NMPCController(model, BASE)
     x = np.concatenate([[0.5, 0.0, 0.2, 0.0, 0.0, 0.1], np.zeros(6)])
     ref = hold(np.zeros(6))
@@ -458,6 +462,7 @@ def test_the_attitude_envelope_keeps_a_campaign_start_up_solvable(monkeypatch, l
 
     if limit is not None:
         monkeypatch.setattr(nmpc, "PLAN_ATTITUDE_LIMIT", limit)
+    monkeypatch.setattr(nmpc, "RETRY_ROBUST", False)  # the box alone, without the retry of a failed QP
     spec = run_spec(load_campaign(ROOT / "campaigns" / "robustness.toml"), 2 * SAMPLE + 1)
     assert spec.values["controller"] == "nmpc"
     # the set-up's Python path (no C compiled): the same QPs as the compiled call, to 1e-9
@@ -477,3 +482,34 @@ def test_the_attitude_envelope_keeps_a_campaign_start_up_solvable(monkeypatch, l
     assert metrics["solver_failures"] == failures
     if limit is None:
         assert len(peaks) >= 10 and max(peaks) <= nmpc.PLAN_ATTITUDE_LIMIT + 1e-6
+
+
+@pytest.mark.parametrize("retry", [True, False])
+def test_a_qp_that_did_not_converge_is_solved_again_in_hpipms_robust_mode(model, monkeypatch, retry):
+    """The robustness campaign's run 94 stalled HPIPM at t = 965.7 s (braking to the survey's end point, two
+    thrusters at their bounds); the same QP converged in HPIPM's robust mode in 8–9 iterations. A sample whose
+    first QP fails is solved once more that way before the fallback: it then applies the robust QP's plan,
+    equal (to HPIPM's tolerance) to the converged first QP's plan of an unchanged controller; without the
+    retry it falls back to the shifted plan and counts a failure."""
+    from rovctl.control import nmpc
+
+    monkeypatch.setattr(nmpc, "RETRY_ROBUST", retry)
+    x = np.concatenate([[0.3, -0.2, 0.1, 0.0, 0.0, 0.1], np.zeros(6)])
+    ref = hold(np.zeros(6))
+    plain = NMPCController(model, BASE)
+    plain.step(0.0, x, ref)
+    u_ref = plain.step(0.1, x, ref)
+    ctrl = NMPCController(model, BASE)
+    ctrl.step(0.0, x, ref)
+    real = ctrl._checked_solve
+
+    def stalls(w_guess, par):  # the first QP of the sample does not converge
+        raise nmpc._SolveFailure("hpipm: the compiled QP did not converge")
+
+    monkeypatch.setattr(ctrl, "_checked_solve", stalls)
+    u = ctrl.step(0.1, x, ref)
+    monkeypatch.setattr(ctrl, "_checked_solve", real)
+    assert ctrl.info["retried"] is retry and ctrl.info["failed"] is not retry
+    assert ctrl.n_failures == (0 if retry else 1)
+    if retry:
+        np.testing.assert_allclose(u, u_ref, atol=1e-3)  # N; HPIPM's tolerance on a 100 N scale

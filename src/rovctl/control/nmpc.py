@@ -143,6 +143,12 @@ UNDERACTUATED_TILT = False
 #: docs/nmpc.md §3). 0.8 rad: above anything the vehicle flies (measured |φ|, |θ| ≤ 0.26 rad in the first
 #: 5 s of the campaign's runs), below the 1.2 rad at which 1 of those 100 start-ups still stalled (sample 52)
 PLAN_ATTITUDE_LIMIT = 0.8
+#: after an HPIPM QP that did not converge, solve the same QP once more in HPIPM's "robust" mode (iterative
+#: refinement; CasADi's interface, not the compiled call) before the fallback: the robustness campaign's run 94
+#: stalled HPIPM at t = 965.7 s, braking from 0.3 m/s to the survey's end point with two thrusters at their
+#: bounds; the same QP converges in 8–9 robust iterations (docs/nmpc.md §3). Samples whose first QP converges
+#: never take this path, so their runs are unchanged.
+RETRY_ROBUST = True
 #: factor on the surge-velocity weight in underactuated mode (q_u = 100 → 2000 s²/m² with
 #: mpc/default.toml: the along-path speed's weight once x and y have none; first 300 s of the AUV
 #: survey with 0.3 m/s at 45°: cross-track RMS 0.074 m against 0.129 m with factor 1)
@@ -696,12 +702,25 @@ class NMPCController:
         status, iters, w_sol, cost = "", 0, None, float("nan")
         self._qp_iterations = 0
         self._phase_times = [0.0, 0.0]
+        retried = False
         try:
             if not (np.all(np.isfinite(par)) and np.all(np.isfinite(w_guess))):
                 raise _SolveFailure("non-finite state, reference or warm start")
-            w_sol, status, iters, cost = self._solve(w_guess, par)
-            if not np.all(np.isfinite(w_sol)):
-                raise _SolveFailure(f"non-finite solution ({status})")
+            try:
+                w_sol, status, iters, cost = self._checked_solve(w_guess, par)
+            except (_SolveFailure, RuntimeError):
+                if not RETRY_ROBUST or self.config.solver != "rti" or self.config.qp_solver != "hpipm":
+                    raise
+                # the same QP once more in HPIPM's "robust" mode (iterative refinement), before falling back
+                if self._fused_alpha > 0:
+                    self._estimate_disturbance(shift, x)  # the compiled call did not return its d̂
+                    self._fused_alpha = 0.0
+                    par = self._parameters(x, ref)
+                retried = True
+                lbx, ubx = self._bounds(x)
+                w_sol, status, iters, cost = self._solve_rti(w_guess, par, lbx, ubx, robust=True)
+                if not np.all(np.isfinite(w_sol)):
+                    raise _SolveFailure(f"non-finite solution ({status})")
             failed = False
         except (_SolveFailure, RuntimeError) as exc:
             failed = True
@@ -733,11 +752,18 @@ class NMPCController:
             "preparation_time_s": self._phase_times[0],
             "feedback_time_s": self._phase_times[1],
             "failed": bool(failed),
+            "retried": bool(retried),
             "at_bound": int(at.sum()),
             "cost": float(cost),
             "disturbance": self.disturbance.copy(),
         }
         return u
+
+    def _checked_solve(self, w_guess, par):
+        w_sol, status, iters, cost = self._solve(w_guess, par)
+        if not np.all(np.isfinite(w_sol)):
+            raise _SolveFailure(f"non-finite solution ({status})")
+        return w_sol, status, iters, cost
 
     def _estimation_applies(self, shift: int, x) -> bool:
         """Whether the own estimator updates d̂ at this sample: a regular period since the last solve."""
@@ -859,6 +885,7 @@ class NMPCController:
                                      ["w", "p"], ["H", "grad", "A", "g", "J"])
         self._prep = None
         self._solver = None
+        self._solver_robust = None
         self._fused = None
         self._fused_unavailable = False
         self._fused_alpha = 0.0
@@ -1087,7 +1114,13 @@ class NMPCController:
                 self._prep = self._prep_sym
         return self._prep
 
-    def _qp(self):
+    def _qp(self, robust: bool = False):
+        if robust:  # HPIPM in its "robust" mode, for a retry (RETRY_ROBUST)
+            if self._solver_robust is None:
+                opts = {"error_on_fail": False, **self._structure,
+                        "hpipm": {**_hpipm_options(self.config.qp_tol), "mode": "robust"}}
+                self._solver_robust = ca.conic("nmpc_qp_robust", "hpipm", {"h": self._H_sp, "a": self._A_sp}, opts)
+            return self._solver_robust
         if self._solver is None:
             name = self.config.qp_solver
             qp = {"h": self._H_sp, "a": self._A_sp}
@@ -1181,11 +1214,11 @@ class NMPCController:
         self._fused_alpha = 0.0
         return w, f"{self.config.qp_solver}: compiled", self.config.iterations, cost
 
-    def _solve_rti(self, w_guess, par, lbx, ubx):
-        if self._fused_rti() is not None:
+    def _solve_rti(self, w_guess, par, lbx, ubx, robust: bool = False):
+        if self._fused_rti() is not None and not robust:
             return self._solve_rti_fused(w_guess, par, lbx, ubx)
         prep = self._prep_function()
-        solver = self._qp()
+        solver = self._qp(robust)
         w = w_guess
         status, iters, cost = "", 0, float("nan")
         for _ in range(self.config.iterations):
