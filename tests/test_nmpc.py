@@ -503,7 +503,9 @@ def test_a_qp_that_did_not_converge_is_solved_again_in_hpipms_robust_mode(model,
     ctrl.step(0.0, x, ref)
     real = ctrl._checked_solve
 
-    def stalls(w_guess, par):  # the first QP of the sample does not converge
+    def stalls(w_guess, par, robust=False):  # the first QP of the sample does not converge; the retry is real
+        if robust:
+            return real(w_guess, par, robust)
         raise nmpc._SolveFailure("hpipm: the compiled QP did not converge")
 
     monkeypatch.setattr(ctrl, "_checked_solve", stalls)

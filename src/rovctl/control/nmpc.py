@@ -717,10 +717,7 @@ class NMPCController:
                     self._fused_alpha = 0.0
                     par = self._parameters(x, ref)
                 retried = True
-                lbx, ubx = self._bounds(x)
-                w_sol, status, iters, cost = self._solve_rti(w_guess, par, lbx, ubx, robust=True)
-                if not np.all(np.isfinite(w_sol)):
-                    raise _SolveFailure(f"non-finite solution ({status})")
+                w_sol, status, iters, cost = self._checked_solve(w_guess, par, robust=True)
             failed = False
         except (_SolveFailure, RuntimeError) as exc:
             failed = True
@@ -759,8 +756,8 @@ class NMPCController:
         }
         return u
 
-    def _checked_solve(self, w_guess, par):
-        w_sol, status, iters, cost = self._solve(w_guess, par)
+    def _checked_solve(self, w_guess, par, robust: bool = False):
+        w_sol, status, iters, cost = self._solve(w_guess, par, robust)
         if not np.all(np.isfinite(w_sol)):
             raise _SolveFailure(f"non-finite solution ({status})")
         return w_sol, status, iters, cost
@@ -1095,12 +1092,12 @@ class NMPCController:
         return lbx, ubx
 
     # ---- solvers ------------------------------------------------------------------------------------
-    def _solve(self, w_guess, par):
+    def _solve(self, w_guess, par, robust: bool = False):
         x = par[:12]
         lbx, ubx = self._bounds(x)
         method = self.config.solver
         if method == "rti":
-            return self._solve_rti(w_guess, par, lbx, ubx)
+            return self._solve_rti(w_guess, par, lbx, ubx, robust)
         return self._solve_nlp(w_guess, par, lbx, ubx)
 
     def _prep_function(self):
