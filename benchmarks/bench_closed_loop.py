@@ -7,12 +7,15 @@ Reported per run, medians over repeats: the loop's own timer (``metrics["loop_ti
 the draws and the stops — what "loop ≥ N× real time" means), the run (``metrics["wall_time_s"]``:
 assembling the runtime objects, the loop, the log and the metrics, compile time excluded) and the whole
 ``run()`` call, each as simulated seconds per wall second; the compiled loop's µs per controller sample;
-the ratio of the engines. The numpy peers are in ``bench_peers.py``. Nothing is asserted.
+the ratio of the engines; the run call's CPU time (``call_cpu_s``: what this process ran, whatever else
+shares the machine) and the load average before and after (wall-clock figures on a loaded machine are not
+the code's). The numpy peers are in ``bench_peers.py``. Nothing is asserted.
 Goals (issue 13): survey loop ≥ 2 000× real time, thesis loop ≥ 5 000×.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -29,13 +32,14 @@ def _time_run(path, engine: str, repeats: int, overrides=None) -> dict:
     sc = load_scenario(path, overrides=overrides)
     run(sc, engine=engine)  # warm: the compiled-code cache, the first-call costs
     rows = []
+    load0 = os.getloadavg()
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = run(sc, engine=engine)
-        call = time.perf_counter() - t0
+        call, cpu = time.perf_counter() - t0, time.process_time() - c0
         m = res.metrics
         rows.append({"simulated_s": float(m["duration_s"]), "loop_s": float(m.get("loop_time_s", m["wall_time_s"])),
-                     "run_s": float(m["wall_time_s"]), "call_s": call})
+                     "run_s": float(m["wall_time_s"]), "call_s": call, "call_cpu_s": cpu})
     med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
     dt = sc.controller_dt
     n = med["simulated_s"] / dt
@@ -46,11 +50,13 @@ def _time_run(path, engine: str, repeats: int, overrides=None) -> dict:
         "loop_s_median": med["loop_s"],
         "run_s_median": med["run_s"],
         "call_s_median": med["call_s"],
+        "call_cpu_s_median": med["call_cpu_s"],
         "loop_real_time_factor": med["simulated_s"] / med["loop_s"],
         "run_real_time_factor": med["simulated_s"] / med["run_s"],
         "call_real_time_factor": med["simulated_s"] / med["call_s"],
         "loop_us_per_sample": med["loop_s"] / n * 1e6,
         "all_loop_real_time_factor": [r["simulated_s"] / r["loop_s"] for r in rows],
+        "load_average_1min": [load0[0], os.getloadavg()[0]],
         "rms_position_error_m": res.metrics.get("rms_position_error_m"),
         "waypoints_reached": res.metrics.get("waypoints_reached"),
         "mission_complete": res.metrics.get("mission_complete"),

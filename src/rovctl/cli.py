@@ -21,6 +21,12 @@ import sys
 
 from .errors import InputError
 
+# rovctl's matrices are small (6 × 6 up to a few hundred rows): a BLAS thread pool gains nothing on them, and
+# its threads spin-wait after a call — measured with `perf record` at 11.5 % of a survey process's samples,
+# on the core a campaign's other worker needs. One BLAS thread, unless the user chose otherwise (read by
+# OpenBLAS when NumPy loads, so before anything imports it).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 __all__ = ["main", "build_parser", "COMMANDS", "COMMAND_MODULES"]
 
 #: sub-command -> (module in ``rovctl.commands``, one-line help), in the order ``rovctl --help``

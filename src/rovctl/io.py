@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import json
 import math
 import os
+import shutil
 import tempfile
 import warnings
 from pathlib import Path
@@ -137,18 +139,56 @@ def check_input_file(path, key: str | None = None) -> Path:
     return path
 
 
+#: parsed TOML texts by their digest: a campaign loads the same scenario, model and MPC files once per run, in
+#: the parent (validation) and in every worker — parsing them was half of a scenario's load
+_TOML_CACHE: dict = {}
+_TOML_CACHE_SIZE = 64
+
+
 def read_toml(path) -> dict:
-    """Read a TOML file, raising :class:`InputError` with the file name on any problem."""
+    """Read a TOML file, raising :class:`InputError` with the file name on any problem.
+
+    A text parsed before in this process (the same bytes: a BLAKE2 digest, so an edited file is parsed
+    again however quickly it changed) is not parsed again: the caller gets a deep copy of its tables."""
+    return read_toml_digest(path)[0]
+
+
+def file_digest(path) -> bytes:
+    """The digest :func:`read_toml_digest` gives a file's bytes (BLAKE2b, 16 bytes); OSError if unreadable."""
+    return hashlib.blake2b(Path(path).read_bytes(), digest_size=16).digest()
+
+
+def read_toml_digest(path) -> tuple[dict, bytes]:
+    """:func:`read_toml`, and the digest of the bytes it parsed (:func:`file_digest`): a caller that keeps
+    what it derived from the file can tell later whether the file still holds the same text."""
     path = check_input_file(path)
+    raw = path.read_bytes()
+    key = hashlib.blake2b(raw, digest_size=16).digest()
+    if key in _TOML_CACHE:
+        return _copy_tables(_TOML_CACHE[key]), key
     try:
         # utf-8-sig: a byte-order mark (which some editors write) is not part of the TOML
-        return tomllib.loads(path.read_bytes().decode("utf-8-sig"))
+        data = tomllib.loads(raw.decode("utf-8-sig"))
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"not valid TOML ({exc})", path) from None
     except RecursionError:
         raise InputError("not valid TOML here (arrays or tables nested too deeply)", path) from None
     except UnicodeDecodeError:
         raise InputError("not a text file", path) from None
+    if len(_TOML_CACHE) >= _TOML_CACHE_SIZE:
+        _TOML_CACHE.pop(next(iter(_TOML_CACHE)))  # the oldest entry
+    _TOML_CACHE[key] = _copy_tables(data)
+    return data, key
+
+
+def _copy_tables(v):
+    """A copy of parsed TOML: its tables and arrays new, the values (str, numbers, bool, dates: all immutable)
+    shared — what ``copy.deepcopy`` gives, in a fifth of its time."""
+    if isinstance(v, dict):
+        return {k: _copy_tables(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_copy_tables(x) for x in v]
+    return v
 
 
 @contextlib.contextmanager
@@ -234,7 +274,9 @@ def write_csv(path, columns: Sequence[str], data, fmt: str | None = None) -> Pat
     ``np.loadtxt`` or pandas give back the array bit for bit — a log replays to the states it
     logged. NaN is written ``nan``, ±∞ ``inf`` / ``-inf`` (numpy and pandas read both). The rows
     are formatted in blocks (:data:`_CSV_WRITE_BLOCK` values), so memory beyond the array stays
-    bounded.
+    bounded. A large table (≥ :data:`_CSV_PARALLEL_VALUES` values) is formatted by this process and
+    forked copies of it at once, one share of the rows each (:func:`_write_rows_parallel`): the same
+    bytes, in about half the time on two cores.
 
     Parameters
     ----------
@@ -253,13 +295,98 @@ def write_csv(path, columns: Sequence[str], data, fmt: str | None = None) -> Pat
         arr = arr.reshape(-1, len(columns))
     if arr.shape[1] != len(columns):
         raise ValueError(f"{len(columns)} columns named but data has {arr.shape[1]}")
-    rows = max(1, _CSV_WRITE_BLOCK // max(arr.shape[1], 1))
     with atomic_write(path, "wb") as fh:
         fh.write((",".join(columns) + "\n").encode())
-        for a in range(0, arr.shape[0], rows):
-            block = arr[a:a + rows]
-            fh.write(_exact_block(block) if fmt is None else _printf_block(block, fmt))
+        if arr.size >= _CSV_PARALLEL_VALUES and _write_processes() > 1:
+            _write_rows_parallel(fh, arr, fmt, Path(path).parent, _write_processes())
+        else:
+            _write_rows(fh, arr, fmt)
     return Path(path)
+
+
+#: values from which :func:`write_csv` formats the rows in several processes (≈ 4 MB of text: below it a
+#: fork costs more than it saves)
+_CSV_PARALLEL_VALUES = 1 << 18
+
+
+def _write_processes() -> int:
+    """How many processes may format one table: the cores this process may run on, at most 4; 1 where
+    there is no ``fork``."""
+    if not hasattr(os, "fork"):
+        return 1
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, 4))
+
+
+def _write_rows(fh, arr: np.ndarray, fmt: str | None) -> None:
+    """The CSV rows of ``arr`` (n, m) into the binary file ``fh``, a block of :data:`_CSV_WRITE_BLOCK` values at a time."""
+    rows = max(1, _CSV_WRITE_BLOCK // max(arr.shape[1], 1))
+    for a in range(0, arr.shape[0], rows):
+        block = arr[a:a + rows]
+        fh.write(_exact_block(block) if fmt is None else _printf_block(block, fmt))
+
+
+def _write_rows_parallel(fh, arr: np.ndarray, fmt: str | None, folder: Path, processes: int) -> None:
+    """:func:`_write_rows` with the rows split into ``processes`` shares: each share after the first is formatted
+    by a forked child into a temporary file in ``folder`` while this process formats the first; the shares
+    are then appended in order (``os.copy_file_range``: a copy inside the kernel). A child that fails has its
+    share formatted here instead, so the bytes are the same whatever happens to the children; their files
+    are removed in every case, and an interrupted writer stops its children.
+
+    The children only format (orjson and numpy's elementwise loops) and leave with ``os._exit``: they run
+    no Python cleanup, no atexit handler and no thread of the parent.
+    """
+    cuts = np.linspace(0, arr.shape[0], processes + 1).astype(int).tolist()
+    children = []  # (pid, temporary path, first row, end row)
+    try:
+        for a, b in zip(cuts[1:-1], cuts[2:]):
+            fd, tmp = tempfile.mkstemp(prefix=".rows.", suffix=".tmp", dir=folder)
+            pid = os.fork()
+            if pid == 0:  # the child: format its share, then leave at once
+                code = 1
+                try:
+                    with os.fdopen(fd, "wb") as out:
+                        _write_rows(out, arr[a:b], fmt)
+                    code = 0
+                finally:
+                    os._exit(code)
+            os.close(fd)
+            children.append((pid, tmp, a, b))
+        _write_rows(fh, arr[:cuts[1]], fmt)
+        fh.flush()
+        while children:
+            pid, tmp, a, b = children[0]
+            _, status = os.waitpid(pid, 0)
+            if os.waitstatus_to_exitcode(status) == 0:
+                _append_file(fh, tmp)
+            else:  # the child failed: its share is written here
+                _write_rows(fh, arr[a:b], fmt)
+                fh.flush()
+            children.pop(0)
+            os.unlink(tmp)
+    finally:
+        for pid, tmp, _, _ in children:  # interrupted: stop and reap the children left, remove their files
+            with contextlib.suppress(OSError):
+                os.kill(pid, 9)
+                os.waitpid(pid, 0)
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+
+
+def _append_file(fh, src: str) -> None:
+    """Append the file ``src`` to the flushed binary file ``fh`` (in the kernel where the platform can)."""
+    with open(src, "rb") as f:
+        size, done = os.fstat(f.fileno()).st_size, 0
+        with contextlib.suppress(AttributeError, OSError):  # no copy_file_range: the copy below does it all
+            while done < size and (n := os.copy_file_range(f.fileno(), fh.fileno(), size - done)) > 0:
+                done += n
+        fh.seek(0, os.SEEK_END)  # the buffered writer takes up the descriptor's new end
+        if done < size:
+            f.seek(done)
+            shutil.copyfileobj(f, fh, 1 << 20)
 
 
 def _csv_rows(path: Path):

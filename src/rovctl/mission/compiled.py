@@ -6,9 +6,9 @@ Every law of the loop is one named CasADi Function (:mod:`rovctl.stepping`): the
 and for surveys the bottom following, the allocation, the thruster chain, the current and the supervisor.
 This module builds the runtime objects exactly as the Python engine does, takes their Functions and
 initial states, and composes them symbolically in the order the Python engine calls them; a chunk of
-samples is a chain of calls of that period step (the run's constants — θ, M(θ)⁻¹, gains, the seabed —
-passed by reference) and :class:`ChunkedLoop` compiles the chunk to C once (cached by the digest of the
-step itself). Nothing here re-implements a law, so the engines agree to
+samples is a C loop over that period step (the run's constants — θ, M(θ)⁻¹, gains, the seabed — passed by
+reference, each sample's row written straight into the run's log of rows) and :class:`ChunkedLoop`
+compiles it once (cached by the digest of the step itself). Nothing here re-implements a law, so the engines agree to
 rounding (``tests/test_engines.py``: 1e-9 over every shipped scenario both run, whole missions).
 
 :func:`rovctl.mission.simulate.run` chooses this engine automatically where it applies (:func:`eligible`);
@@ -25,12 +25,12 @@ import casadi as ca
 import numpy as np
 
 from ..io import write_text
-from ..vessel.codegen import cached_native
 from ..control.mrac import MRAC
+from ..guidance.reference import REFERENCE_NAMES
 from .supervisor import CONDITIONS
 
-__all__ = ["family", "eligible", "SURVEY_VALUE_FIELDS", "warm_key", "ChunkedLoop", "thesis_step_function", "ThesisLoop",
-           "SurveyLoop", "ThrustSurveyLoop"]
+__all__ = ["family", "eligible", "SURVEY_VALUE_FIELDS", "warm_key", "ChunkedLoop", "RowLog", "thesis_step_function",
+           "ThesisLoop", "SurveyLoop", "ThrustSurveyLoop"]
 
 
 def family(s) -> tuple[str | None, str]:
@@ -137,8 +137,8 @@ class ThesisLoop:
     dt : float
         Controller period, s.
     chunk : int
-        Samples per compiled call: a chain of that many calls of the step (:class:`ChunkedLoop`,
-        ``shared=True``: the constants by reference; a ``mapaccum`` would copy them for every sample).
+        Samples per compiled call: a C loop over that many calls of the step (:class:`ChunkedLoop`, the
+        constants by reference).
     """
 
     NAME = "rovctl_thesis_loop"
@@ -155,9 +155,11 @@ class ThesisLoop:
             gfn = guidance.prepare(dt)
             # every part is SX: one SX step, as one straight-line C function (no calls between the laws; the
             # compiler shares the trigonometry of the pose between them)
+            # ``cse``: the laws' shared subexpressions once (cos ψ of the guidance, the MRAC and the plant's
+            # first stage): the same operations on the same operands, so the same values
             step = thesis_step_function(gfn, mrac.function, plant.period_function,
-                                        WAYPOINT_STATE.index("reached")).expand()
-            self.loop = ChunkedLoop(self.NAME, step, constants, chunk, shared=True)
+                                        WAYPOINT_STATE.index("reached")).expand("thesis_step", {"cse": True})
+            self.loop = ChunkedLoop(self.NAME, step, constants, chunk)
             if path is not None:
                 write_text(path, json.dumps(self.loop.record()))
         self.z = np.concatenate([plant.x, guidance.state, mrac.theta_hat])
@@ -167,9 +169,10 @@ class ThesisLoop:
         self.chunk = self.loop.chunk
         self._u = np.zeros((1, self.chunk))
 
-    def run_chunk(self) -> np.ndarray:
-        """Advance ``chunk`` samples; return their rows (chunk × n_row)."""
-        self.z, rows = self.loop.run_chunk(self.z, self._u)
+    def run_chunk(self, rows: np.ndarray | None = None) -> np.ndarray:
+        """Advance ``chunk`` samples; return their rows (chunk × n_row): written into ``rows`` if given
+        (:meth:`RowLog.next`), else a view of the loop's buffer that the next call overwrites."""
+        self.z, rows = self.loop.run_chunk(self.z, self._u, rows)
         return rows
 
 
@@ -285,7 +288,7 @@ class SurveyLoop:
     """
 
     NAME = "rovctl_survey_loop"
-    #: samples per compiled call (a chain of that many step calls): 400 keeps the Python between the calls
+    #: samples per compiled call (a C loop over that many steps): 400 keeps the Python between the calls
     #: (the draws, the stops, the inputs) under a fifth of the loop's time on the default survey
     CHUNK = 400
 
@@ -325,11 +328,14 @@ class SurveyLoop:
     def _build(self, L, chunk: int, constants) -> None:
         """Compose the laws' Functions into the period step and compile (or fetch) its chunk."""
         step = self.compose(L)
-        self.loop = ChunkedLoop(self.NAME, step, constants, chunk, shared=True)
+        self.loop = ChunkedLoop(self.NAME, step, constants, chunk)
 
     def compose(self, L) -> ca.Function:
         """The period step ``survey_step(z, u, theta_true, plant_mass_inverse, gains, …, seabed) -> (z_next, row)`` of the
-        runtime objects ``L``, its layouts in ``Z``, ``U`` and ``R`` (nothing compiled)."""
+        runtime objects ``L``, its layouts in ``Z``, ``U`` and ``R`` (nothing compiled). For a thrust controller
+        also ``ctrl`` (what it is given: x_ctrl, ref) and the step split at its call, ``pre(z, u, …) -> carry``
+        (carry = x_ctrl, ref, then what the rest uses of the sample before the call) and ``post(z, u, …,
+        carry) -> (z_next, row)``."""
         s, dt = L.s, L.dt
         mrac, act, bottom, sup = L.controller, L.act, L.bottom, L.supervisor
         # a thrust controller (the NMPC) is not composed: its output enters as the sample's input ``out``
@@ -475,16 +481,37 @@ class SurveyLoop:
         self.R = R
         if thrust:
             z_next = ca.vertcat(x_next, g_next, gi_next, b_next, a_next, vc_next, sv_next, ffs)
-            return ca.Function("survey_thrust_step", [z, u, th_true, m_inv, values], [z_next, ca.vertcat(*row_parts)],
-                               ["z", "u", "theta_true", "plant_mass_inverse", "seabed"], ["z_next", "row"])
+            row = ca.vertcat(*row_parts)
+            # the step split at the controller's call: ``pre`` is the sample up to it (sections 1–3: what the
+            # controller is given first, then everything of them that the rest of the sample uses), ``post``
+            # the rest with those values as its input ``carry`` — the same nodes, cut (graph_substitute)
+            before = ("mode", "seabed_depth", "altitude", "altitude_est", "altitude_ref", "cross_track", "on_line",
+                      "done", "finished", "events", "sv_next", "g_next", "gi_next")
+            parts = [x_ctrl, ref] + [row_parts[list(R.slices).index(k)] for k in before] + [b_next, ffs]
+            parts = [e for e in parts if e.numel()]
+            carry = ca.MX.sym("carry", sum(e.numel() for e in parts))
+            cut, k = [], 0
+            for e in parts:
+                cut.append(ca.reshape(carry[k:k + e.numel()], e.shape))
+                k += e.numel()
+            post = ca.graph_substitute([z_next, row], parts, cut)
+            # a cut that leaves the rest needing an uncut output of a call before the controller drops that
+            # call from ``post``, its outputs structurally zero: refuse it rather than compile it
+            if [e.sparsity() for e in post] != [z_next.sparsity(), row.sparsity()]:
+                raise RuntimeError("the survey step's split at the controller lost part of the step")
+            ins, names = [z, u, th_true, m_inv, values], ["z", "u", "theta_true", "plant_mass_inverse", "seabed"]
+            self.pre = ca.Function("survey_thrust_pre", ins, [ca.vertcat(*parts)], names, ["carry"])
+            self.post = ca.Function("survey_thrust_post", ins + [carry], post, names + ["carry"], ["z_next", "row"])
+            return ca.Function("survey_thrust_step", ins, [z_next, row], names, ["z_next", "row"])
         z_next = ca.vertcat(x_next, g_next, gi_next, th_next, b_next, a_next, vc_next, sv_next, ffs, tau_cmd)
         return ca.Function("survey_step", [z, u, th_true, m_inv, *mc, values], [z_next, ca.vertcat(*row_parts)],
                            ["z", "u", "theta_true", "plant_mass_inverse", "gains", "gamma", "dead_zone", "sigma", "theta_0", "theta_min",
                             "theta_max", "dt", "seabed"], ["z_next", "row"])
 
-    def run_chunk(self, u) -> np.ndarray:
-        """Advance ``chunk`` samples with their inputs ``u`` (nu × chunk); return their rows (chunk × nr)."""
-        self.z, rows = self.loop.run_chunk(self.z, u)
+    def run_chunk(self, u, rows: np.ndarray | None = None) -> np.ndarray:
+        """Advance ``chunk`` samples with their inputs ``u`` (nu × chunk); return their rows (chunk × nr),
+        written into ``rows`` if given (:meth:`RowLog.next`), else a view that the next call overwrites."""
+        self.z, rows = self.loop.run_chunk(self.z, u, rows)
         return rows
 
 
@@ -499,8 +526,10 @@ class ThrustSurveyLoop(SurveyLoop):
     command of sample k sent — to "just before the controller of sample k + thrust_every": it returns their
     rows and what the controller is given there, the true state x_ctrl (12,) and the reference vector
     (:data:`rovctl.guidance.reference.REFERENCE_NAMES`) — the step's own bottom following, guidance and
-    supervisor of that sample (its rows come from the next call, which recomputes them from the same
-    state and inputs). Python calls the controller between the calls, as the Python engine does.
+    supervisor of that sample. The step is split there (:meth:`SurveyLoop.compose`'s ``pre`` and ``post``):
+    the call ends with ``pre`` of the next solve sample and the next call starts from it (the ``carry``), so
+    that part of a solve sample is computed once. Python calls the controller between the calls, as the
+    Python engine does.
     """
 
     NAME = "rovctl_survey_thrust_loop"
@@ -513,18 +542,24 @@ class ThrustSurveyLoop(SurveyLoop):
         self._initial_state(L, [], [])
 
     def _build(self, L, chunk: int, constants) -> None:
-        step = self.compose(L)
-        self.loop = ChunkedLoop(self.NAME, step, constants, chunk, shared=True, tail=self.ctrl)
+        self.compose(L)
+        self.loop = ChunkedLoop(self.NAME, self.post, constants, chunk, pre=self.pre)
+
+    def _controller_inputs(self, carry) -> tuple[np.ndarray, np.ndarray]:
+        """(x_ctrl, ref): the head of the carry (:meth:`SurveyLoop.compose`'s ``pre``)."""
+        return carry[0:12].copy(), carry[12:12 + len(REFERENCE_NAMES)].copy()
 
     def start(self, u) -> tuple[np.ndarray, np.ndarray]:
         """What the controller is given at the run's first sample (inputs ``u``' first column): (x_ctrl, ref)."""
-        return self.loop.tail_first(self.z, u)
+        return self._controller_inputs(self.loop.carry_first(self.z, u))
 
-    def advance(self, u) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def advance(self, u, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Run ``chunk`` samples from a command just sent (``u``: nu × (chunk + 1), the last column the next
-        controller sample's inputs): (rows chunk × nr, x_ctrl, ref) of the next controller sample."""
-        self.z, rows, x_ctrl, ref = self.loop.run_chunk(self.z, u)
-        return rows, x_ctrl, ref
+        controller sample's inputs): (rows chunk × nr, x_ctrl, ref) of the next controller sample. The first
+        sample continues from what the previous call (or :meth:`start`) computed of it before the controller;
+        ``rows`` as in :meth:`SurveyLoop.run_chunk`."""
+        self.z, rows, carry = self.loop.run_chunk(self.z, u, rows)
+        return (rows, *self._controller_inputs(carry))
 
 
 def _all_finite(v):
@@ -532,76 +567,90 @@ def _all_finite(v):
     return ca.if_else(ca.sum1(ca.fabs(v) < np.inf) == v.numel(), 1.0, 0.0)
 
 
+class RowLog:
+    """A run's rows in one array that the library writes chunk by chunk in place (:meth:`next`): the rows'
+    one copy — none copied out of the library per chunk, none stacked at the end.
+
+    Parameters
+    ----------
+    n_row : int
+        Entries per row.
+    chunk : int
+        Rows per compiled call.
+    n_max : int
+        The run's bound on samples (the array never grows past it, rounded up to whole chunks).
+    rows : int
+        Rows allocated at first (then doubled when full): a long duration bound of a mission that stops
+        early does not reserve its whole log.
+    """
+
+    def __init__(self, n_row: int, chunk: int, n_max: int, rows: int = 1 << 16):
+        self.chunk = int(chunk)
+        self.capacity = -(-int(n_max) // self.chunk) * self.chunk
+        self.data = np.empty((min(self.capacity, max(1, rows // self.chunk) * self.chunk), int(n_row)))
+        self.n = 0
+
+    def next(self) -> np.ndarray:
+        """The next chunk's rows (chunk × n_row, C-contiguous), for the library to fill."""
+        if self.n + self.chunk > self.data.shape[0]:
+            grown = np.empty((max(self.n + self.chunk, min(2 * self.data.shape[0], self.capacity)), self.data.shape[1]))
+            grown[:self.n] = self.data[:self.n]
+            self.data = grown
+        rows = self.data[self.n:self.n + self.chunk]
+        self.n += self.chunk
+        return rows
+
+    def rows(self, n: int | None = None) -> np.ndarray:
+        """The first ``n`` rows written (all of them by default), a view."""
+        return self.data[:self.n if n is None else min(n, self.n)]
+
+
 class ChunkedLoop:
-    """A controller-period step ``mapaccum``'d over chunks of samples, compiled to C and cached.
+    """A controller-period step run over chunks of samples by a loop in C, compiled and cached.
 
     ``step(z[nz], u[nu], *constants) -> (z_next[nz], row[nr])``: ``z`` stacks the states of every law of
     the loop, ``u`` is one sample's column of inputs drawn before the run (noise, drop-outs, ping and fault
     flags), the constants are the run's draws that hold over the mission (θ of the plant, the seabed's
-    depths, gains). The cache key is the digest of the serialised step itself, so a cached library is
-    reused exactly when the law it was built from is the same — never on a guess about what it depends on.
+    depths, gains), passed by reference to every sample. :func:`rovctl.vessel.codegen.chunk_loop` generates
+    the step's C once and a ``for`` loop over the chunk's samples around it; the library is keyed by the
+    digest of the serialised step itself, so it is reused exactly when the law it was built from is the same
+    — never on a guess about what it depends on.
 
     Parameters
     ----------
     name : str
         Stem of the cached library.
     step : casadi.Function
-        The period step (SX or MX), inputs ``(z, u, *constants)``, outputs ``(z_next, row)``.
+        The period step (SX or MX), inputs ``(z, u, *constants)``, outputs ``(z_next, row)``; with ``pre``,
+        inputs ``(z, u, *constants, carry)``: the rest of the sample after ``pre``.
     constants : sequence of array_like
         Values of ``step``'s inputs after ``u``, fixed for the run.
     chunk : int
         Samples per compiled call (memory: ``chunk × (nu + nr)`` doubles, whatever the duration).
-    shared : bool
-        The constants by reference (a chain of calls) rather than copied per sample (a ``mapaccum``).
-    tail : casadi.Function, optional
-        ``tail(z, u, *constants) -> outputs`` evaluated at the sample after the chunk (``u`` then has
-        ``chunk + 1`` columns) and returned after the rows: what Python needs before the next call (e.g. the
-        NMPC's state and reference, :class:`ThrustSurveyLoop`). Part of the cache key only when given.
+    pre : casadi.Function, optional
+        ``pre(z, u, *constants) -> carry``: the sample up to a controller that Python calls (e.g. the NMPC's
+        state and reference, :class:`ThrustSurveyLoop`). Then ``u`` has ``chunk + 1`` columns and a call also
+        returns ``pre`` at the sample after the chunk (the last column's inputs), which the next call's first
+        sample continues from (:meth:`run_chunk`, :meth:`carry_first`).
     """
 
-    def __init__(self, name: str, step: ca.Function, constants, chunk: int = 1000, shared: bool = False,
-                 tail: ca.Function | None = None):
-        import hashlib
+    def __init__(self, name: str, step: ca.Function, constants, chunk: int = 1000, pre: ca.Function | None = None):
+        from ..vessel.codegen import chunk_loop
 
         self.chunk = int(chunk)
         self.n_z, self.n_u, self.n_row = step.size1_in(0), step.size1_in(1), step.size1_out(1)
-        self.tail = tail is not None
-        digest = hashlib.sha256(step.serialize().encode()).hexdigest()
-        key = {"step": digest, "chunk": self.chunk, "shared": shared}
-        if tail is not None:
-            key["tail"] = hashlib.sha256(tail.serialize().encode()).hexdigest()
-
-        def build() -> ca.Function:
-            z0 = ca.MX.sym("z0", self.n_z)
-            u = ca.MX.sym("u", self.n_u, self.chunk + self.tail)
-            params = [ca.MX.sym(step.name_in(i), step.sparsity_in(i)) for i in range(2, step.n_in())]
-            if shared:
-                # every sample reads the same constants (a seabed of any size) through one pointer: a chain of
-                # calls, where mapaccum would stack chunk copies of each constant
-                z, rows = z0, []
-                for i in range(self.chunk):
-                    z, r = step(z, u[:, i], *params)
-                    rows.append(r)
-                z_end, rows = z, ca.horzcat(*rows)
-            else:
-                acc = step.mapaccum(f"{name}_acc", self.chunk)
-                zs, rows = acc(z0, u, *[ca.repmat(p, 1, self.chunk) for p in params])
-                z_end = zs[:, -1]
-            names_in = ["z0", "u"] + [step.name_in(i) for i in range(2, step.n_in())]
-            if tail is None:
-                return ca.Function(f"{name}_chunk", [z0, u] + params, [z_end, rows], names_in, ["z_end", "rows"])
-            # the tail at the sample after the chunk (its inputs: u's last column); ``first`` = 1: at the chunk's
-            # first sample instead (the run's start, where nothing precedes it; the chain's outputs are unused)
-            first = ca.MX.sym("first")
-            tail_out = tail(ca.if_else(first > 0.5, z0, z_end), ca.if_else(first > 0.5, u[:, 0], u[:, self.chunk]),
-                            *params)
-            return ca.Function(f"{name}_chunk", [z0, u] + params + [first], [z_end, rows, *tail_out],
-                               names_in + ["first"], ["z_end", "rows"] + [tail.name_out(i) for i in range(tail.n_out())])
-
-        self._native = cached_native(name, key, build, exact=True)
+        self.split = pre is not None
+        self._native = chunk_loop(name, step, self.chunk, pre)
         self.library = self._native.library
+        self._set_constants(constants)
+
+    def _set_constants(self, constants) -> None:
         for i, v in enumerate(constants, start=2):
             self._native.set_input(i, np.asarray(v, float))
+        if self.split:
+            self._carry = self._native.n_in - 2
+            self.n_carry = self._native._in[self._carry].size
+        self._rows = self._native._out[1].reshape(self.n_row, self.chunk, order="F").T
 
     @classmethod
     def load(cls, record: dict, constants) -> "ChunkedLoop":
@@ -613,39 +662,52 @@ class ChunkedLoop:
             return None
         self = cls.__new__(cls)
         self.chunk, self.n_z, self.n_u, self.n_row = (int(record[k]) for k in ("chunk", "n_z", "n_u", "n_row"))
-        self.tail = bool(record.get("tail", False))
+        self.split = bool(record.get("split", False))
         self._native, self.library = native, record["library"]
-        for i, v in enumerate(constants, start=2):
-            self._native.set_input(i, np.asarray(v, float))
+        self._set_constants(constants)
         return self
 
     def record(self) -> dict:
         """What :meth:`load` needs: the library and the sizes."""
         record = {"library": str(self.library), "chunk": self.chunk, "n_z": self.n_z, "n_u": self.n_u,
                   "n_row": self.n_row}
-        if self.tail:
-            record["tail"] = True
+        if self.split:
+            record["split"] = True
         return record
 
-    def run_chunk(self, z, u) -> tuple[np.ndarray, np.ndarray]:
+    def rows_into(self, rows: np.ndarray | None) -> None:
+        """Write the next calls' rows into ``rows`` (chunk × nr, C-contiguous: a slice of the run's log of
+        rows), or back into this loop's own buffer (None)."""
+        if rows is None:
+            rows = self._rows
+        self._native.set_output(1, rows.reshape(-1))
+
+    def run_chunk(self, z, u, rows: np.ndarray | None = None) -> tuple:
         """Advance ``chunk`` samples from state ``z`` with inputs ``u`` (nu × chunk): (z_end, rows chunk × nr).
 
-        ``rows`` is the transpose of one copy of the library's (nr × chunk, column-major) output buffer, which
-        the next call overwrites: C-contiguous, no second copy. With a ``tail``, ``u`` has one more column
-        (the next sample's inputs) and the tail's outputs follow, each a copy (1-D)."""
+        ``rows`` is written in place if given (chunk × nr, C-contiguous, e.g. the next chunk of the run's
+        rows: the library writes each sample's row there, nothing is copied); otherwise it is a view of the
+        loop's own buffer, which the next call overwrites. With ``pre``, ``u`` has one more column (the next
+        sample's inputs) and the carry at that sample follows (a copy, 1-D); the call continues from the
+        carry the previous call (or :meth:`carry_first`) returned."""
+        self.rows_into(rows)
         out = self._native.call_first(np.asarray(z, float), np.ravel(np.asarray(u, float), order="F"))
-        z_end, rows = out[0], out[1]
-        rows = np.array(rows, order="F").reshape(self.n_row, self.chunk, order="F").T
-        if not self.tail:
-            return z_end.ravel().copy(), rows
-        return (z_end.ravel().copy(), rows) + tuple(np.array(o).ravel() for o in out[2:])
+        z_end, rows = out[0].ravel().copy(), (self._rows if rows is None else rows)
+        if not self.split:
+            return z_end, rows
+        carry = out[2].ravel().copy()
+        self._native.set_input(self._carry, carry)
+        return z_end, rows, carry
 
-    def tail_first(self, z, u) -> tuple:
-        """The tail's outputs at the chunk's first sample (state ``z``, ``u``'s first column), nothing advanced."""
+    def carry_first(self, z, u) -> np.ndarray:
+        """``pre`` at the chunk's first sample (state ``z``, ``u``'s first column), nothing advanced: the run's
+        start, from which the first :meth:`run_chunk` continues."""
         first = self._native.n_in - 1
         self._native.set_input(first, 1.0)
         try:
             out = self._native.call_first(np.asarray(z, float), np.ravel(np.asarray(u, float), order="F"))
         finally:
             self._native.set_input(first, 0.0)
-        return tuple(np.array(o).ravel() for o in out[2:])
+        carry = out[2].ravel().copy()
+        self._native.set_input(self._carry, carry)
+        return carry

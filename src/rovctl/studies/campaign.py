@@ -194,6 +194,9 @@ _IN_FLIGHT_PER_THREAD = 2
 #: results.csv and timings.csv are rewritten once this many times the last rewrite's duration has
 #: passed since it (≤ 5 % of the campaign's time spent writing)
 _REWRITE_FACTOR = 20.0
+#: the LocalCluster's Dask settings (:func:`_run_dask`): no worker profiler, slower ticks and system monitor
+_LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
+                         "distributed.admin.system-monitor.interval": "5s"}
 #: version of campaign.json's layout (2: per-file hashes of every input file)
 _META_FORMAT = 2
 _BASE_COLUMNS = ("run_id", "seed")
@@ -956,9 +959,17 @@ def _run_dask(specs, run_fn, scenario, tag, workers, client, record) -> None:
         raise InputError("campaigns need dask distributed (pip install 'rovctl[campaign]'), or --workers 0") from None
     cluster = None
     if client is None:
-        cluster = LocalCluster(
-            n_workers=max(1, workers), threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=40
-        )
+        import dask  # noqa: PLC0415
+
+        # what Dask does beside the runs, measured as CPU per thread over 40 robustness runs on 2 workers
+        # (load ≈ 4): each worker's event loop 6.0 s and the scheduler's 5.6 s, against 13 s of runs per
+        # worker; 1.8 s and 1.5 s with these settings. The workers' statistical profiler samples the running
+        # thread every 10 ms, the event loops tick every 20 ms and the system monitor reads psutil every
+        # 0.5 s — for a dashboard and profiles nobody reads here (the dashboard is not even served without
+        # bokeh). The nannies pass the settings on to the workers; a --scheduler cluster keeps its own.
+        with dask.config.set(_LOCAL_CLUSTER_CONFIG):
+            cluster = LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
+                                   dashboard_address=":0", silence_logs=40)
         own = Client(cluster)
     else:
         own = None
@@ -1169,15 +1180,19 @@ def plot_campaign(out_dir) -> list[Path]:
     n = max(1, len(metrics))
     ncol = min(3, n)
     nrow = int(math.ceil(n / ncol))
-    # constrained layout keeps the figure title above the panels' own titles (tight_layout ignores it)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4 * ncol, 3 * nrow), squeeze=False, layout="constrained")
+    # margins fixed in inches (the figure grows with the metrics): constrained layout measured every tick
+    # label of the ≈ 36 panels and took half of this figure's time (13.3 s of 15.5 s at load ≈ 4, 6.2 s without)
+    height = 3.0 * nrow
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4 * ncol, height), squeeze=False)
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.35 / height, top=1.0 - 0.75 / height, hspace=0.5,
+                        wspace=0.28)
     for ax, m in zip(axes.flat, metrics):
         vals = [v for v in (_as_float(r.get(m, "")) for r in rows.values()) if v is not None and math.isfinite(v)]
         ax.hist(vals, bins=min(30, max(5, len(vals) // 4)), color="tab:blue", alpha=0.8)
         ax.set_title(literal(m), fontsize=9)
     for ax in list(axes.flat)[len(metrics):]:
         ax.axis("off")
-    fig.suptitle("metric distributions")
+    fig.suptitle("metric distributions", y=1.0 - 0.15 / height, va="top")
     save(fig, "metrics.png")
 
     # worst runs

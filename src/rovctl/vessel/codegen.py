@@ -4,7 +4,8 @@
 path); :func:`compile_functions` compiles them to a shared library cached by a hash of the C source
 and the compiler flags, and loads them back with ``ca.external``; :class:`NativeFunction` calls a
 compiled function through ctypes with preallocated buffers, for the sub-10-µs calls that a Python
-loop needs.
+loop needs; :func:`chunk_loop` compiles a closed loop's period step with a C loop over a chunk of samples
+around it (the compiled engine, :mod:`rovctl.mission.compiled`).
 """
 
 from __future__ import annotations
@@ -40,10 +41,20 @@ __all__ = [
     "write_model_code",
     "compile_with_solver",
     "check_code_name",
+    "LOOP_CFLAGS",
+    "chunk_loop",
 ]
 
 #: flags the generated code must compile with (issue #2)
 CFLAGS = ("-std=c99", "-Wall", "-Werror", "-O2", "-shared", "-fPIC")
+
+#: flags of the compiled closed loops (:func:`chunk_loop`). ISO C99 mode keeps GCC from contracting a·b + c
+#: into an FMA (``-ffp-contract=off``) and nothing here reassociates, so the arithmetic is the generated C's
+#: own, operation for operation, as with ``compile_functions``' flags. ``-fvisibility=hidden``: only the
+#: loop's two entry points are exported, so CasADi's helpers (``casadi_fmin``, ``casadi_hypot``, …) and the
+#: step itself are calls GCC may inline; ``-fno-math-errno``: libm calls are pure (no errno to set), so
+#: GCC may share them — same values, errno is never read.
+LOOP_CFLAGS = ("-std=c99", "-O2", "-shared", "-fPIC", "-fvisibility=hidden", "-fno-math-errno")
 
 
 #: seconds spent on cache misses (building a Function to compile, generating and compiling its C),
@@ -282,6 +293,163 @@ class NativeFunction:
         if self._fn(*self._ptrs, 0) != 0:
             raise RuntimeError(f"{self.name} returned an error")
         return self._out[0] if self.n_out == 1 else tuple(self._out)
+
+    def set_output(self, i: int, array: np.ndarray) -> None:
+        """Write output ``i`` into ``array`` from the next call on (C-contiguous float64 of the output's
+        size, kept alive here): the caller's buffer instead of a copy out of this object's."""
+        if array.dtype != np.float64 or not array.flags.c_contiguous or array.size != self._out[i].size:
+            raise ValueError(f"output {i} of {self.name} needs a C-contiguous float64 array of {self._out[i].size}")
+        self._out[i] = array
+        self._res[i] = array.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+# ------------------------------------------------------------------------------------ closed loops in C
+def _exact_minmax(src: str) -> str:
+    """CasADi's ``casadi_fmin``/``casadi_fmax`` helpers as inline comparisons that return what glibc's
+    ``fmin``/``fmax`` return for every pair of doubles, instead of a libm call per use.
+
+    glibc's x86-64 ``fmin(x, y)`` (``sysdeps/x86_64/fpu/s_fmin.S``) is ``minsd``: x if x < y, else y (so
+    y for equal values, ±0 included); if exactly one is NaN, the other; if both are, x. ``x < y ? x : (y != y
+    ? x : y)`` is that case for case (``fmax`` likewise with >). A loop calls them ~100 times per sample (τ
+    limits, saturations), each an out-of-line call that GCC cannot inline without ``-ffinite-math-only``.
+    """
+    patches = {"return fmin(x, y);": "return x < y ? x : (y != y ? x : y);",
+               "return fmax(x, y);": "return x > y ? x : (y != y ? x : y);"}
+    for old, new in patches.items():
+        if src.count(old) > 1:
+            raise RuntimeError(f"unexpected C from CasADi: {old!r} more than once")
+        src = src.replace(old, new)
+    return src
+
+
+def _chunk_driver(name: str, step: ca.Function, pre: ca.Function | None, chunk: int) -> str:
+    """C of the chunk entry points ``<name>_chunk`` and ``<name>_chunk_work`` (CasADi's calling convention,
+    so :class:`NativeFunction` calls them as it calls a generated Function): a ``for`` loop over the samples
+    that calls the generated step with pointers into the caller's buffers — sample i reads ``u + i·nu`` and
+    writes its row at ``rows + i·nr``; z goes back and forth between two work vectors.
+
+    Without ``pre``: ``chunk(z0, u[nu×chunk], *P) -> (z_end, rows[nr×chunk])``, ``step(z, u, *P) -> (z_next,
+    row)``. With ``pre`` (a step split where Python calls a controller): ``pre(z, u, *P) -> carry`` is the
+    sample up to the controller's call and ``step(z, u, *P, carry) -> (z_next, row)`` the rest, and
+    ``chunk(z0, u[nu×(chunk+1)], *P, carry0, first) -> (z_end, rows, carry_end)``: sample 0 continues from
+    ``carry0`` (what the previous call ended with: its ``pre`` is not evaluated twice), samples 1 … chunk − 1
+    are ``step(pre(·))``, and ``carry_end`` is ``pre`` at the sample after the chunk (u's last column).
+    ``first`` = 1: only ``carry_end = pre(z0, u[:, 0])``, nothing advanced (the run's first sample).
+    """
+    s_name = step.name()
+    nz, nu, nr = step.nnz_in(0), step.nnz_in(1), step.nnz_out(1)
+    n_p = step.n_in() - 2 - (pre is not None)
+    nc = pre.nnz_out(0) if pre is not None else 0
+    n_in, n_out = 2 + n_p + (2 if pre is not None else 0), 2 + (pre is not None)
+    fns = [step] + ([pre] if pre is not None else [])
+    sz = "\n".join(f"  {f.name()}_work(&a, &r, &i, &w); if (a > *sz_arg) *sz_arg = a; if (r > *sz_res) *sz_res = r;"
+                   f" if (i > *sz_iw) *sz_iw = i; if (w > *sz_w) *sz_w = w;" for f in fns)
+    head = f"""
+/* rovctl: the chunk of samples, a loop over the step (rovctl.vessel.codegen.chunk_loop) */
+#define ROVCTL_EXPORT __attribute__((visibility("default")))
+#define NZ {nz}
+#define NU {nu}
+#define NR {nr}
+#define NP {n_p}
+#define NC {nc}
+#define CHUNK {chunk}
+
+ROVCTL_EXPORT int {name}_chunk_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {{
+  casadi_int a, r, i, w;
+  *sz_arg = 0; *sz_res = 0; *sz_iw = 0; *sz_w = 0;
+{sz}
+  *sz_arg += {n_in}; *sz_res += {n_out}; *sz_w += 2 * NZ + NC;
+  return 0;
+}}
+
+ROVCTL_EXPORT int {name}_chunk(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+  const casadi_real** a = arg + {n_in};
+  casadi_real** r = res + {n_out};
+  casadi_real *zn = w, *zo = w + NZ, *ws = w + 2 * NZ + NC, *t;
+  const casadi_real *z = arg[0];
+  casadi_int i, k;
+  (void) mem;
+  for (k = 0; k < NP; ++k) a[2 + k] = arg[2 + k];
+"""
+    if pre is None:
+        body = f"""  for (i = 0; i < CHUNK; ++i) {{
+    a[0] = z; a[1] = arg[1] ? arg[1] + i * NU : 0;
+    r[0] = zn; r[1] = res[1] ? res[1] + i * NR : 0;
+    if ({s_name}(a, r, iw, ws, 0)) return 1;
+    z = zn; t = zn; zn = zo; zo = t;
+  }}
+  if (res[0]) for (k = 0; k < NZ; ++k) res[0][k] = z ? z[k] : 0;
+  return 0;
+}}
+"""
+    else:
+        body = f"""  casadi_real *c = w + 2 * NZ;
+  const casadi_real *u;
+  int first = arg[{n_in - 1}] && arg[{n_in - 1}][0] > 0.5;
+  for (i = 0; i < (first ? 0 : CHUNK); ++i) {{
+    u = arg[1] ? arg[1] + i * NU : 0;
+    a[0] = z; a[1] = u;
+    if (i == 0) {{
+      a[2 + NP] = arg[{n_in - 2}];
+    }} else {{
+      r[0] = c;
+      if ({pre.name()}(a, r, iw, ws, 0)) return 1;
+      a[2 + NP] = c;
+    }}
+    r[0] = zn; r[1] = res[1] ? res[1] + i * NR : 0;
+    if ({s_name}(a, r, iw, ws, 0)) return 1;
+    z = zn; t = zn; zn = zo; zo = t;
+  }}
+  a[0] = z; a[1] = arg[1] ? arg[1] + (first ? 0 : CHUNK) * NU : 0;
+  r[0] = res[2];
+  if ({pre.name()}(a, r, iw, ws, 0)) return 1;
+  if (res[0]) for (k = 0; k < NZ; ++k) res[0][k] = z ? z[k] : 0;
+  return 0;
+}}
+"""
+    return head + body
+
+
+def chunk_loop(name: str, step: ca.Function, chunk: int, pre: ca.Function | None = None) -> NativeFunction:
+    """A controller-period ``step`` run ``chunk`` times per call, as a C loop: generated, compiled and cached.
+
+    CasADi generates the step (and ``pre``) once; :func:`_chunk_driver` adds the loop over the samples (its
+    signature there). Unlike a chain of ``chunk`` calls in one CasADi Function (a ``mapaccum``), the C holds
+    one copy of the step's code and work vector, and every sample writes its row straight into the output:
+    no per-sample copies, nothing larger than the step's own work vector to keep in cache. The values are
+    the step's, operation for operation (:data:`LOOP_CFLAGS`).
+
+    The library is cached under the digest of the serialised step(s), ``chunk``, the CasADi version and this
+    module's source (the driver and the flags), with its signature beside it (:func:`load_native`).
+    """
+    fns = [step] + ([pre] if pre is not None else [])
+    key = {"step": hashlib.sha256(step.serialize().encode()).hexdigest(), "chunk": int(chunk),
+           "pre": hashlib.sha256(pre.serialize().encode()).hexdigest() if pre is not None else None,
+           "casadi": ca.__version__, "source": hashlib.sha256(Path(__file__).read_bytes()).hexdigest(),
+           "flags": list(LOOP_CFLAGS)}
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:20]
+    so_path = cache_dir() / f"{name}_{digest}.so"
+    native = load_native(so_path)
+    if native is not None:
+        return native
+    n_p = step.n_in() - 2 - (pre is not None)
+    params = [step.nnz_in(2 + k) for k in range(n_p)]
+    in_nnz = [step.nnz_in(0), step.nnz_in(1) * (chunk + (pre is not None))] + params
+    out_shape = [[step.nnz_out(0), 1], [step.nnz_out(1), int(chunk)]]
+    if pre is not None:
+        in_nnz += [pre.nnz_out(0), 1]
+        out_shape += [[pre.nnz_out(0), 1]]
+    meta = {"name": f"{name}_chunk", "in_nnz": in_nnz, "out_shape": out_shape, "out_dense": [True] * len(out_shape)}
+    with _one_off_build():
+        with tempfile.TemporaryDirectory() as tmp:
+            c_path, _ = generate(fns, name, tmp)
+            c_path.write_text(_exact_minmax(c_path.read_text()) + _chunk_driver(name, step, pre, int(chunk)))
+            compile_c(c_path, so_path, LOOP_CFLAGS)
+    meta_path = so_path.with_suffix(".json")
+    tmp = meta_path.with_name(f".{meta_path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(meta))
+    os.replace(tmp, meta_path)
+    return NativeFunction(so_path, signature=meta)
 
 
 def check_code_name(name, source=None, key: str = "--name") -> str:

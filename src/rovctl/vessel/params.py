@@ -16,7 +16,7 @@ import numpy as np
 
 from ..config import REQUIRED, Field, Schema, choice, list_of, matrix, number, string, table, vector
 from ..errors import InputError
-from ..io import read_toml
+from ..io import file_digest, read_toml_digest
 
 __all__ = [
     "Thruster",
@@ -501,9 +501,9 @@ def _read_vessel(path: Path, _seen=(), _files: list | None = None) -> dict:
     in its ``[vessel]`` table drops thrusters of the base (a variant with a thruster removed, such
     as the AUV layout without the lateral thruster).
     """
-    data = read_toml(path)
+    data, digest = read_toml_digest(path)
     if _files is not None:
-        _files.append(str(Path(path).resolve()))
+        _files.append((str(Path(path).resolve()), digest))
     vessel = data.get("vessel")
     if not isinstance(vessel, Mapping) or "extends" not in vessel:
         if isinstance(vessel, Mapping) and "without_thrusters" in vessel:
@@ -557,6 +557,25 @@ def load_vessel(path) -> VesselParameters:
         symmetric positive definite, a negative damping entry.
     """
     path = Path(path)
-    files: list = []
+    key = str(path.resolve())
+    hit = _VESSELS.get(key)
+    if hit is not None and hit[1] == str(path):
+        try:
+            fresh = all(file_digest(f) == d for f, d in hit[0])
+        except OSError:  # a file of the chain is gone: parse again, which says so
+            fresh = False
+        if fresh:
+            return hit[2]  # a frozen dataclass of read-only arrays: one object serves every caller
+    files: list = []  # (resolved path, digest of the bytes parsed) of every file of the extends chain
     params = parse_vessel(_read_vessel(path, _files=files), source=str(path))
-    return dataclasses.replace(params, files=tuple(files))
+    params = dataclasses.replace(params, files=tuple(f for f, _ in files))
+    if len(_VESSELS) >= 32:
+        _VESSELS.pop(next(iter(_VESSELS)))
+    _VESSELS[key] = (tuple(files), str(path), params)
+    return params
+
+
+#: vessels loaded in this process, by resolved path: (the chain's (file, digest) pairs, the path as given — it is
+#: the error messages' source —, the parameters). A campaign loads the same vessel for every run; a file of
+#: the chain whose bytes changed since is parsed again.
+_VESSELS: dict = {}
