@@ -6,7 +6,9 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-test
 BENCH_STAMP := $(VENV)/.installed-bench
 OUT    ?= results
-# pytest workers (pytest-xdist): one per core; JOBS=0 runs the suite in one process
+# pytest workers (pytest-xdist): one per core; JOBS=0 runs the suite in one process. Work stealing: each worker
+# runs a contiguous half of the tests (a module's fixtures built once) and takes the other's last pending tests
+# when it runs out, which evens out the uneven durations (seconds to minutes)
 JOBS   ?= $(shell nproc 2>/dev/null || echo 2)
 
 .PHONY: all test survey bench clean venv
@@ -28,7 +30,7 @@ $(BENCH_STAMP): pyproject.toml $(STAMP)
 venv: $(STAMP)
 
 test: $(STAMP)
-	MPLBACKEND=Agg $(BIN)/python -m pytest -q -n $(JOBS)
+	MPLBACKEND=Agg $(BIN)/python -m pytest -q -n $(JOBS) --dist worksteal
 
 survey: $(STAMP)
 	MPLBACKEND=Agg $(BIN)/rovctl survey --out $(OUT)/survey

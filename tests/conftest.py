@@ -8,6 +8,7 @@ that the CasADi model says what the thesis says.
 
 from __future__ import annotations
 
+import os
 import tomllib
 from pathlib import Path
 
@@ -31,8 +32,19 @@ TAUS = ("tau_X", "tau_Y", "tau_Z", "tau_K", "tau_M", "tau_N")
 
 @pytest.fixture(scope="session", autouse=True)
 def rovctl_cache(tmp_path_factory):
-    """Point ROVCTL_CACHE at a per-session folder so tests never touch (or rely on) ~/.cache."""
-    path = tmp_path_factory.mktemp("rovctl-cache")
+    """Point ROVCTL_CACHE at a per-session folder so tests never touch (or rely on) ~/.cache.
+
+    The pytest-xdist workers of one session share the folder (the parent of their base temporary
+    folders is the session's): a library one worker compiled is a cache hit in the other instead of
+    being compiled twice. Every write to the cache is a rename of a finished file (rovctl.vessel.codegen,
+    rovctl.io.write_text), so a worker never loads a half-written library, and a library both miss at
+    once is built by one while the other waits (codegen._build_lock); a test that needs a cold cache
+    makes its own (tests/test_newcomer.py, tests/test_cli_process.py)."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        path = tmp_path_factory.getbasetemp().parent / "rovctl-cache"
+        path.mkdir(exist_ok=True)
+    else:
+        path = tmp_path_factory.mktemp("rovctl-cache")
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("ROVCTL_CACHE", str(path))
         yield path

@@ -166,3 +166,31 @@ def test_effort_metrics_do_not_depend_on_the_blas_thread_count(tmp_path):
     h = np.diff(data[:, 0])
     assert here["force_effort_Ns"] == math.fsum(
         float(a) * float(b) for a, b in zip(h, np.abs(data[:-1, 1:4]).sum(axis=1)))
+
+
+def test_processes_that_miss_the_same_library_at_once_build_it_once(tmp_path):
+    """Two processes compile the same Function into one cache at the same moment (the build made slow):
+    one builds, the other waits on the library's lock and loads what the first built."""
+    import subprocess
+    import sys
+
+    code = """
+import sys, time, casadi as ca
+import rovctl.vessel.codegen as cg
+real = cg.compile_c
+def slow(*a, **k):
+    print("built", flush=True)
+    time.sleep(3.0)  # longer than the two processes start apart
+    return real(*a, **k)
+cg.compile_c = slow
+x = ca.SX.sym("x")
+so = cg.compile_functions([ca.Function("twice", [x], [2 * x])], "rovctl_lock_probe")
+print(so.name, flush=True)
+"""
+    env = dict(os.environ, ROVCTL_CACHE=str(tmp_path / "cache"))
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, env=env)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=120)[0].split() for p in procs]
+    assert all(p.returncode == 0 for p in procs)
+    assert sum(o.count("built") for o in outs) == 1
+    assert outs[0][-1] == outs[1][-1]  # the same library

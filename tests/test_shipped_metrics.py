@@ -2,7 +2,9 @@
 
 Every shipped scenario is flown for its first 240 s — long enough for each survey, the
 underactuated ones with their 20 m lead-ins included, to be on its first line, so every survey
-metric has samples — and every number in its metrics must be finite. The reference is the
+metric has samples — or, if it is shorter (the BlueROV2 tether scenarios: 120 s and 40 s), for its
+whole shipped duration (the scenario as shipped, not stretched past its end), and every number in its
+metrics must be finite. The reference is the
 definition of the figures themselves: each is computed from the true state over the true seabed,
 which the generated seabed covers along the whole planned path, so none can be unknown.
 """
@@ -31,7 +33,9 @@ def _bad_values(m, prefix=""):
 
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
 def test_no_metric_of_a_shipped_scenario_is_nan_or_null(path):
-    s = load_scenario(path, overrides={"scenario": {"duration": 240.0}})
+    s = load_scenario(path)
+    if s.duration > 240.0:
+        s = load_scenario(path, overrides={"scenario": {"duration": 240.0}})
     res = run(s)
     assert list(_bad_values(res.metrics)) == []
     # a run that did not do its job says why; one that did has nothing to say

@@ -22,9 +22,10 @@ import sys
 from .errors import InputError
 
 # rovctl's matrices are small (6 × 6 up to a few hundred rows): a BLAS thread pool gains nothing on them, and
-# its threads spin-wait after a call — measured with `perf record` at 11.5 % of a survey process's samples,
-# on the core a campaign's other worker needs. One BLAS thread, unless the user chose otherwise (read by
-# OpenBLAS when NumPy loads, so before anything imports it).
+# its threads spin-wait after a call — measured with `perf record` at 11.5 % of a survey process's samples
+# (13 % less CPU without them), on a core another process could use. One BLAS thread, unless the user chose
+# otherwise (read by OpenBLAS when NumPy loads, so before anything imports it) — what Dask's nannies set for
+# campaign workers too (distributed.nanny.pre-spawn-environ).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 __all__ = ["main", "build_parser", "COMMANDS", "COMMAND_MODULES"]

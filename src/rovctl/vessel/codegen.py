@@ -81,6 +81,25 @@ def _one_off_build():
                 _BUILD_TIME["process"] += dt
 
 
+@contextlib.contextmanager
+def _build_lock(so_path: Path):
+    """Hold an exclusive lock on ``<library>.lock`` in the cache while the block builds that library: processes
+    that miss the same library at once (two test workers, a campaign's workers on a shared cache) build it once
+    — the others wait, then find it built. Where ``fcntl`` is missing the block runs unlocked (the builds stay
+    safe, each renames a finished file into place; only the work is repeated)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    with open(Path(so_path).with_suffix(".lock"), "a") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
 def compile_seconds(thread: bool = False) -> float:
     """Wall seconds this process (``thread=True``: the calling thread) has spent on compiled code's
     one-off cost so far: on a cache miss, building the Function, generating its C and compiling it.
@@ -154,8 +173,9 @@ def compile_functions(functions: Sequence[ca.Function], name: str = "rovctl_fn",
         key = hashlib.sha256(src + json.dumps(list(flags)).encode()).hexdigest()[:20]
         so_path = cache_dir() / f"{name}_{key}.so"
         if not so_path.exists():
-            with _one_off_build():
-                compile_c(c_path, so_path, flags)
+            with _one_off_build(), _build_lock(so_path):
+                if not so_path.exists():  # not built by another process while this one waited
+                    compile_c(c_path, so_path, flags)
     return so_path
 
 
@@ -214,16 +234,19 @@ def cached_native(name: str, key: dict, build, exact: bool = False) -> "NativeFu
     native = load_native(so_path)
     if native is not None:
         return native
-    with _one_off_build():
+    with _one_off_build(), _build_lock(so_path):
+        native = load_native(so_path)  # built by another process while this one waited
+        if native is not None:
+            return native
         fn = build()
         so = compile_functions([fn], name)
-    meta = {"name": fn.name(), "in_nnz": [fn.sparsity_in(i).nnz() for i in range(fn.n_in())],
-            "out_shape": [list(fn.size_out(i)) for i in range(fn.n_out())],
-            "out_dense": [fn.sparsity_out(i).is_dense() for i in range(fn.n_out())]}
-    os.replace(so, so_path) if so != so_path else None
-    tmp = meta_path.with_name(f".{meta_path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(meta))
-    os.replace(tmp, meta_path)
+        meta = {"name": fn.name(), "in_nnz": [fn.sparsity_in(i).nnz() for i in range(fn.n_in())],
+                "out_shape": [list(fn.size_out(i)) for i in range(fn.n_out())],
+                "out_dense": [fn.sparsity_out(i).is_dense() for i in range(fn.n_out())]}
+        os.replace(so, so_path) if so != so_path else None
+        tmp = meta_path.with_name(f".{meta_path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(meta))
+        os.replace(tmp, meta_path)
     return NativeFunction(so_path, signature=meta)
 
 
@@ -440,15 +463,18 @@ def chunk_loop(name: str, step: ca.Function, chunk: int, pre: ca.Function | None
         in_nnz += [pre.nnz_out(0), 1]
         out_shape += [[pre.nnz_out(0), 1]]
     meta = {"name": f"{name}_chunk", "in_nnz": in_nnz, "out_shape": out_shape, "out_dense": [True] * len(out_shape)}
-    with _one_off_build():
+    with _one_off_build(), _build_lock(so_path):
+        native = load_native(so_path)  # built by another process while this one waited
+        if native is not None:
+            return native
         with tempfile.TemporaryDirectory() as tmp:
             c_path, _ = generate(fns, name, tmp)
             c_path.write_text(_exact_minmax(c_path.read_text()) + _chunk_driver(name, step, pre, int(chunk)))
             compile_c(c_path, so_path, LOOP_CFLAGS)
-    meta_path = so_path.with_suffix(".json")
-    tmp = meta_path.with_name(f".{meta_path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(meta))
-    os.replace(tmp, meta_path)
+        meta_path = so_path.with_suffix(".json")
+        tmp = meta_path.with_name(f".{meta_path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(meta))
+        os.replace(tmp, meta_path)
     return NativeFunction(so_path, signature=meta)
 
 
