@@ -160,12 +160,14 @@ def test_effort_metrics_do_not_depend_on_the_blas_thread_count(tmp_path):
     import json
 
     assert json.loads(out) == json.loads(json.dumps(here))
-    # and the figure itself: Σ h_k (|τ_X| + |τ_Y| + |τ_Z|)_k over every row but the last, exactly rounded
+    # and the figure itself: Σ h_k (|τ_X| + |τ_Y| + |τ_Z|)_k over every row but the last, against the exactly
+    # rounded sum (math.fsum) to 1e-13 relative: a pairwise sum of 19 401 positive terms errs by at most
+    # ≈ log2(n)·ε ≈ 3e-15 relative
     import math
 
     h = np.diff(data[:, 0])
-    assert here["force_effort_Ns"] == math.fsum(
-        float(a) * float(b) for a, b in zip(h, np.abs(data[:-1, 1:4]).sum(axis=1)))
+    exact = math.fsum(float(a) * float(b) for a, b in zip(h, np.abs(data[:-1, 1:4]).sum(axis=1)))
+    assert abs(here["force_effort_Ns"] - exact) <= 1e-13 * exact
 
 
 def test_processes_that_miss_the_same_library_at_once_build_it_once(tmp_path):

@@ -581,10 +581,14 @@ class RowLog:
         The run's bound on samples (the array never grows past it, rounded up to whole chunks).
     rows : int
         Rows allocated at first (then doubled when full): a long duration bound of a mission that stops
-        early does not reserve its whole log.
+        early does not reserve its whole log. The allocation is virtual until the rows are written (the
+        kernel maps pages as they are first touched), so the default, 2¹⁸ rows — the thesis simulation's
+        97 594 and a 3.6-hour survey's 262 144 without a growth copy — costs memory only as the run fills
+        it; growing at 2¹⁶ copied the thesis's first 65 536 rows inside the loop (loop median 0.213 s
+        against 0.196 s, 4 runs each, quiet).
     """
 
-    def __init__(self, n_row: int, chunk: int, n_max: int, rows: int = 1 << 16):
+    def __init__(self, n_row: int, chunk: int, n_max: int, rows: int = 1 << 18):
         self.chunk = int(chunk)
         self.capacity = -(-int(n_max) // self.chunk) * self.chunk
         self.data = np.empty((min(self.capacity, max(1, rows // self.chunk) * self.chunk), int(n_row)))

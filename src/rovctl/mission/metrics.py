@@ -3,9 +3,6 @@ coverage, effort, and the supervision verdict (``mission_complete`` with its rea
 
 from __future__ import annotations
 
-
-import math
-
 import numpy as np
 
 from .scenario import Scenario
@@ -85,14 +82,14 @@ def effort_metrics(data, cols) -> dict:
     m: dict = {}
     i = cols.index("tau_X")
     tau = np.abs(data[:-1, i:i + 6])
-    # the sums are math.fsum's (correctly rounded): a BLAS dot product's last bits depend on how many threads
-    # it splits the sum over (OPENBLAS_NUM_THREADS, the machine's cores), so the same run would report other
-    # digits elsewhere
-    m["force_effort_Ns"] = math.fsum(h * tau[:, 0:3].sum(axis=1))
-    m["moment_effort_Nms"] = math.fsum(h * tau[:, 3:6].sum(axis=1))
+    # the sums are numpy's pairwise sums of the products, not BLAS dot products: a dot product's last bits
+    # depend on how many threads it splits the sum over (OPENBLAS_NUM_THREADS, the machine's cores), so the
+    # same run would report other digits elsewhere; np.sum's order is fixed by the array alone
+    m["force_effort_Ns"] = float(np.sum(h * tau[:, 0:3].sum(axis=1)))
+    m["moment_effort_Nms"] = float(np.sum(h * tau[:, 3:6].sum(axis=1)))
     u = np.abs(np.column_stack([data[:-1, cols.index(f"u_{n}")] for n in names])) if names else np.zeros((len(h), 0))
     if names and np.all(np.isfinite(u)):
-        per = np.array([math.fsum(h * u[:, j]) for j in range(u.shape[1])])
+        per = np.array([float(np.sum(h * u[:, j])) for j in range(u.shape[1])])
         m["thrust_effort_Ns"] = float(per.sum())
         m["thrust_effort_by_thruster_Ns"] = {n: float(v) for n, v in zip(names, per)}
         span = float(h.sum())
