@@ -60,10 +60,11 @@ def _fly(folder: Path, runs: int, controller: str = "mrac") -> dict:
         raise RuntimeError(f"rovctl campaign exited {proc.returncode}: {proc.stderr.strip()[-400:]}")
     timing = json.loads((out / "timings.json").read_text())
     summary = json.loads((out / "summary.json").read_text())
-    rows = [r for r in (out / "timings.csv").read_text().splitlines()[1:] if r]
-    header = (out / "timings.csv").read_text().splitlines()[0].split(",")
-    wall = [float(r.split(",")[header.index("wall_time_s")]) for r in rows]
-    loop = [float(r.split(",")[header.index("loop_time_s")]) for r in rows]
+    from rovctl.studies.campaign import read_results
+
+    _, rows = read_results(out / "timings.csv")
+    wall = [float(r["wall_time_s"]) for r in rows.values()]
+    loop = [float(r["loop_time_s"]) for r in rows.values()]
     return {"runs": runs, "controller": controller, "elapsed_s": elapsed,
             "runs_elapsed_s": timing["this_invocation"]["elapsed_s"],
             "per_run_wall_median_s": statistics.median(wall), "per_run_loop_median_s": statistics.median(loop),

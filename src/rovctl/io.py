@@ -276,7 +276,7 @@ def write_csv(path, columns: Sequence[str], data, fmt: str | None = None) -> Pat
     are formatted in blocks (:data:`_CSV_WRITE_BLOCK` values), so memory beyond the array stays
     bounded. A large table (≥ :data:`_CSV_PARALLEL_VALUES` values) is formatted by this process and
     forked copies of it at once, one share of the rows each (:func:`_write_rows_parallel`): the same
-    bytes, in about half the time on two cores.
+    bytes, a quarter less time for the thesis log on two cores.
 
     Parameters
     ----------
@@ -304,9 +304,11 @@ def write_csv(path, columns: Sequence[str], data, fmt: str | None = None) -> Pat
     return Path(path)
 
 
-#: values from which :func:`write_csv` formats the rows in several processes (≈ 4 MB of text: below it a
-#: fork costs more than it saves)
-_CSV_PARALLEL_VALUES = 1 << 18
+#: values from which :func:`write_csv` formats the rows in several processes. Measured here (2 cores, quiet,
+#: median of 5, one process against two): 2.6 e5 values 62 against 75 ms, 1.0 e6 240 against 243 ms (the fork
+#: and the appended copy cost what the second core saves), the default survey's 2.5 e6 532 against 469 ms, the
+#: thesis log's 1.0 e7 2.54 against 1.89 s (the write and the fsync stay serial)
+_CSV_PARALLEL_VALUES = 1 << 21
 
 
 def _write_processes() -> int:

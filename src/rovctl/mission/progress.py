@@ -9,9 +9,11 @@ never beyond the bound, and ends at 100 % when the run ends.
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
-__all__ = ["planned_duration", "MissionBar"]
+__all__ = ["planned_duration", "MissionBar", "mission_progress"]
 
 
 def planned_duration(s, guidance) -> float:
@@ -70,3 +72,23 @@ class MissionBar:
             self.bar.n = n
             self.bar.refresh()
         self.bar.close()
+
+
+@contextlib.contextmanager
+def mission_progress(s, guidance, show: bool):
+    """A :class:`MissionBar` for the block when ``show`` (nothing otherwise): yields ``to(t)``, which shows ``t``
+    simulated seconds flown, and closes the bar at the last ``t`` shown when the block ends, by an exception
+    too. The compiled engine's drivers report through it after every chunk."""
+    bar = MissionBar(s, guidance) if show else None
+    shown = [0.0]
+
+    def to(t: float) -> None:
+        shown[0] = t
+        if bar is not None:
+            bar.to(t)
+
+    try:
+        yield to
+    finally:
+        if bar is not None:
+            bar.close(shown[0])

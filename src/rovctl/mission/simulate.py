@@ -32,6 +32,7 @@ from ..vessel.thrusters import first_sway_loss, force_bounds, sway_lost
 from .results import RunResult, write_run
 from .metrics import _supervision_metrics, _waypoint_counts, compute_metrics, sonar_metrics
 from .loop import Actuation, BottomFollowing, Navigation, Recorder, Sensors, controller_theta
+from .progress import mission_progress
 from ..vessel.model import wrap_angle
 
 __all__ = ["Plant", "Sensors", "ThrusterChain", "RunResult", "run", "write_run", "run_file", "run_sampled",
@@ -218,15 +219,10 @@ def _run_compiled(s: Scenario, progress: bool) -> RunResult:
     n_max = int(np.floor(s.duration / dt + 1e-9)) + 1
     settle = int(round(s.settle_time / dt))
     rowlog, n, stop = RowLog(loop.loop.n_row, loop.chunk, n_max), 0, n_max  # the library writes the rows there
-    bar = None
-    if progress:
-        from .progress import MissionBar
-
-        bar = MissionBar(s, guidance)  # over the planned mission, not the duration bound
     nth = ctrl_model.n_theta
     i_done = 12 + 6 + 6 + 6 + nth + 1 + 6
     loop0 = time.perf_counter()
-    try:
+    with mission_progress(s, guidance, progress) as shown:  # over the planned mission, not the duration bound
         while n < stop:
             rows = loop.run_chunk(rowlog.next())
             if s.stop_when_done:
@@ -234,11 +230,7 @@ def _run_compiled(s: Scenario, progress: bool) -> RunResult:
                 if hit.size and stop == n_max:
                     stop = min(n_max, n + int(hit[0]) + settle + 1)
             n += rows.shape[0]
-            if bar is not None:
-                bar.to(min(n, stop) * dt)
-    finally:
-        if bar is not None:
-            bar.close(min(n, stop) * dt)
+            shown(min(n, stop) * dt)
     loop_time = time.perf_counter() - loop0
     cols, _ = _columns(s, ctrl_model.theta_names, observer=False)
     segments, j = [], 0
@@ -438,26 +430,17 @@ def _run_compiled_survey(s: Scenario, progress: bool) -> RunResult:
     faults = _FailureSchedule(L)
     U, R = loop.U, loop.R
     n_chunk = loop.chunk
-    bar = None
-    if progress:
-        from .progress import MissionBar
-
-        bar = MissionBar(s, L.guidance)  # over the planned mission, not the duration bound
     rowlog, n, stop, done_at = RowLog(R.size, n_chunk, n_max), 0, n_max, None  # the library writes the rows there
     settle = s.settle_time
     loop0 = time.perf_counter()
-    try:
+    with mission_progress(s, L.guidance, progress) as shown:  # over the planned mission, not the duration bound
         while n < stop:
             u = _survey_inputs(L, U, faults, n, n_chunk, n_max)
             rows = loop.run_chunk(u, rowlog.next())
             # the Python engine's stops, in its order: supervisor finished, mission done + settle, divergence
             stop, done_at = _first_stop(rows, R, n, stop, done_at, dt, settle if s.stop_when_done else None)
             n += n_chunk
-            if bar is not None:
-                bar.to(min(n, stop) * dt)
-    finally:
-        if bar is not None:
-            bar.close(min(n, stop) * dt)
+            shown(min(n, stop) * dt)
     rows = rowlog.rows(stop)
     loop_time = time.perf_counter() - loop0
     theta_names = L.ctrl_model.theta_names
@@ -500,16 +483,11 @@ def _run_compiled_thrust_survey(s: Scenario, progress: bool) -> RunResult:
             buf, b0 = np.hstack([buf[:, k - b0:], more]), k
         return buf[:, k - b0:k - b0 + m + 1].copy()
 
-    bar = None
-    if progress:
-        from .progress import MissionBar
-
-        bar = MissionBar(s, L.guidance)  # over the planned mission, not the duration bound
     rowlog, tau_cmd, solves = RowLog(R.size, m, n_max), [], []  # the library writes the rows in the log
     n, stop, done_at, solver_failures, failed_before = 0, n_max, None, 0, 0.0
     settle = s.settle_time if s.stop_when_done else None
     loop0 = time.perf_counter()
-    try:
+    with mission_progress(s, L.guidance, progress) as shown:  # over the planned mission, not the duration bound
         x_ctrl, ref = loop.start(inputs(0))
         while n < stop:
             while due and due[0][0] <= n:  # failures due by this solve, in the Python engine's calls
@@ -539,11 +517,7 @@ def _run_compiled_thrust_survey(s: Scenario, progress: bool) -> RunResult:
                                           for fin, done, mode, ok in rows[:, flags].tolist()):
                 stop, done_at = _first_stop(rows, R, n, stop, done_at, dt, settle)
             n += m
-            if bar is not None:
-                bar.to(min(n, stop) * dt)
-    finally:
-        if bar is not None:
-            bar.close(min(n, stop) * dt)
+            shown(min(n, stop) * dt)
     rows = rowlog.rows(stop)
     loop_time = time.perf_counter() - loop0
     nrow = rows.shape[0]
