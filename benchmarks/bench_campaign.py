@@ -4,8 +4,8 @@ Each figure is a fresh ``rovctl campaign F --out D --workers 2`` process, from b
 exited (the plots included), on a copy of campaigns/robustness.toml with the MRAC only
 (``controller = { each = ["mrac"] }``) and ``runs`` set. Two sizes are flown, :data:`SMALL` and
 ``ROVCTL_BENCH_CAMPAIGN_RUNS`` (default :data:`LARGE`), and the line ``elapsed = fixed + per_run · n``
-through them gives the fixed cost (starting Dask and its workers, validating every run's scenario, the
-summary and the plots) and the cost per run; ``estimated_1000_runs_s`` is that line at n = 1 000 (with
+through them gives the fixed cost (the process's start, forking its worker processes, validating every
+run's scenario, the summary and the plots) and the cost per run; ``estimated_1000_runs_s`` is that line at n = 1 000 (with
 ``ROVCTL_BENCH_CAMPAIGN_RUNS=1000`` the large size is the measurement itself). Beside it, from the runs'
 own timings (timings.csv): the median loop and run times per run, and ``ideal_per_run_s`` — the runs'
 summed wall time over the two workers, what perfect scaling would give — so the campaign's own overhead

@@ -1,4 +1,5 @@
-"""Campaigns: validation (exit 2, one line), seeds, resume after a kill, Dask equals serial."""
+"""Campaigns: validation (exit 2, one line), seeds, resume after a kill, a Dask cluster equals serial
+(worker processes of this machine: tests/test_campaign_pool.py)."""
 
 from __future__ import annotations
 
@@ -178,18 +179,6 @@ def test_resume_after_sigkill_matches_uninterrupted(reference, tmp_path):
     assert 4 <= n_before < 12  # killed mid-campaign, the file is complete and parseable
     assert not (out / "summary.json").exists()
     run_campaign(path, out, run_fn=cheap_run, workers=0, progress=False)
-    assert (out / "results.csv").read_bytes() == (ref_out / "results.csv").read_bytes()
-
-
-def test_dask_local_cluster_matches_serial(reference, tmp_path):
-    pytest.importorskip("distributed")
-    ref_path, ref_out, _ = reference
-    path = _write_campaign(tmp_path)
-    out = tmp_path / "out"
-    # the workers import this module by name: pytest put tests/ on sys.path, which the spawned
-    # worker processes inherit
-    summary = run_campaign(path, out, run_fn=cheap_run, workers=2, progress=False, max_runs=12)
-    assert summary["this_invocation"]["runs_executed"] == 12
     assert (out / "results.csv").read_bytes() == (ref_out / "results.csv").read_bytes()
 
 

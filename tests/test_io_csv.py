@@ -78,6 +78,44 @@ def test_round_trip_property(data):
         rio._orjson = saved
 
 
+@settings(max_examples=80, deadline=None)
+@given(hnp.arrays(np.float64, hnp.array_shapes(min_dims=2, max_dims=2, min_side=1, max_side=12),
+                  elements=st.floats(allow_nan=True, allow_infinity=False, width=64)))
+def test_orjson_path_writes_repr_s_bytes_nan_included(data):
+    """The orjson path (a flat array, every m-th comma made a newline, a NaN's bytes overwritten with "nan")
+    writes byte for byte what the rows as nested arrays with text replacements give (:func:`_nested`, the
+    way it was written before), NaN anywhere (first value, whole rows and columns) included, and reads back
+    bit for bit."""
+    if rio._orjson is None:
+        pytest.skip("orjson not installed")
+    data = np.ascontiguousarray(data)
+    text = rio._exact_block(data)
+    assert text == _nested(data)
+    back = np.loadtxt(io.BytesIO(text), delimiter=",", ndmin=2)
+    assert np.array_equal(np.isnan(back), np.isnan(data))
+    np.testing.assert_array_equal(_bits(back[~np.isnan(back)]), _bits(data[~np.isnan(data)]))
+
+
+def _nested(block) -> bytes:
+    """A second formatting of a finite-or-NaN block: orjson's nested rows, ``"],["`` → newline, null → nan."""
+    return rio._orjson.dumps(block, option=rio._orjson.OPT_SERIALIZE_NUMPY)[2:-2].replace(
+        b"],[", b"\n").replace(b"null", b"nan") + b"\n"
+
+
+def test_orjson_path_nan_patterns():
+    """The NaN patterns a log has (whole columns, the very first value, a single column) against :func:`_nested`."""
+    if rio._orjson is None:
+        pytest.skip("orjson not installed")
+    rng = np.random.default_rng(11)
+    cases = []
+    a = rng.standard_normal((50, 7)); a[:, 3] = np.nan; a[0, 0] = np.nan; a[10] = np.nan; cases.append(a)
+    cases.append(np.full((4, 3), np.nan))
+    b = rng.standard_normal((9, 1)); b[::2] = np.nan; cases.append(b)
+    cases.append(np.array([[np.nan]]))
+    for c in cases:
+        assert rio._exact_block(np.ascontiguousarray(c)) == _nested(c)
+
+
 class _Keep:
     """A stand-in for atomic_write that writes to a BytesIO (the property test makes many files)."""
 

@@ -345,8 +345,8 @@ def campaign(file, out=None, workers: int = 1, scheduler: str | None = None, run
         results.csv, summary.json, timings.json, campaign.json and, with ``plots``, the PNGs. Default: a
         temporary folder, removed when the campaign is done (nothing written).
     workers : int
-        Dask LocalCluster worker processes (``--workers``; needs ``rovctl[campaign]``); 0 flies the runs in
-        this process, without Dask.
+        Worker processes on this machine (``--workers``), forked from this one; 0 flies the runs in this
+        process.
     scheduler : str, optional
         Address of an existing Dask scheduler (``--scheduler``).
     runs : int, optional

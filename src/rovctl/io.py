@@ -251,14 +251,39 @@ _CSV_WRITE_BLOCK = 1 << 19
 
 def _exact_block(block: np.ndarray) -> bytes:
     """CSV rows of a C-contiguous float64 block, each value in the shortest form that reads back as
-    the same float64 (``0.1``, ``1e-7``, ``-0.0``, ``nan``, ``inf``)."""
-    finite = bool(np.isfinite(block).all())
-    if _orjson is not None and (finite or not np.isinf(block).any()):
-        # orjson writes a 2-D array as [[a,b],[c,d]] and NaN as null (JSON has no NaN); it would
-        # write ±inf as null too, so a block holding one takes the Python path
-        text = _orjson.dumps(block, option=_orjson.OPT_SERIALIZE_NUMPY)[2:-2].replace(b"],[", b"\n")
-        return (text if finite else text.replace(b"null", b"nan")) + b"\n"
-    return ("\n".join([",".join(map(repr, row)) for row in block.tolist()]) + "\n").encode()
+    the same float64 (``0.1``, ``1e-7``, ``-0.0``, ``nan``, ``inf``).
+
+    orjson formats the values (its shortest round-trip digits are ``repr``'s) as one flat JSON array,
+    ``[a,b,c,d]``; every m-th comma then becomes the newline, in place — a flat array and a byte per
+    row changed, where the rows as nested arrays (``[[a,b],[c,d]]``) needed ``bytes.replace`` of
+    ``"],["`` by ``"\n"`` over the whole text, which took longer than the formatting (the thesis log's
+    97 594 × 106 values in 20 blocks: 0.78 s of replace against 0.66 s of orjson; all its blocks now take
+    1.56 s against 2.28 s, medians of 5 alternated in one process, load ≈ 2.8). JSON has no NaN (orjson writes ``null``): a NaN is formatted as ``0.5`` and its
+    three bytes are overwritten with ``nan``, found by the value's index among the commas. A block
+    holding ±∞ (``null`` in orjson too, and rare) takes the ``repr`` path.
+    """
+    if _orjson is None or block.size == 0 or np.isinf(block).any():
+        return ("\n".join([",".join(map(repr, row)) for row in block.tolist()]) + "\n").encode()
+    m = block.shape[1]
+    nan = np.isnan(block)
+    has_nan = bool(nan.any())
+    if has_nan:
+        block = block.copy()
+        block[nan] = 0.5
+    text = np.frombuffer(_orjson.dumps(block.ravel(), option=_orjson.OPT_SERIALIZE_NUMPY), np.uint8).copy()
+    commas = np.flatnonzero(text == _COMMA)
+    if has_nan:
+        k = np.flatnonzero(nan.ravel())  # value k starts after comma k − 1 (the first after the "[")
+        start = commas[np.maximum(k - 1, 0)] + 1 if commas.size else np.ones(k.size, np.intp)
+        start[k == 0] = 1
+        for i, c in enumerate(b"nan"):
+            text[start + i] = c
+    text[commas[m - 1::m]] = _NEWLINE
+    text[-1] = _NEWLINE  # the closing "]"
+    return text[1:].tobytes()
+
+
+_COMMA, _NEWLINE = ord(","), ord("\n")
 
 
 def _printf_block(block: np.ndarray, fmt: str) -> bytes:

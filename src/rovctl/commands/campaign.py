@@ -37,14 +37,14 @@ def register(sub, summary: str) -> None:
         "campaign",
         help=summary,
         description="Run every run of CAMPAIGN.toml that DIR/results.csv does not hold yet (so a killed campaign "
-        "resumes with the same command), on a Dask LocalCluster of N single-threaded worker processes or an "
+        "resumes with the same command), on N worker processes of this machine or an "
         "existing Dask cluster; write DIR/results.csv (one row per run), DIR/summary.json and plots. DIR/campaign.json "
         "records the SHA-256 of every file the runs read: resumed over a changed file, the campaign stops before "
         "anything runs.",
     )
     p.add_argument("campaign", type=Path, help="campaign file (campaigns/*.toml)")
     p.add_argument("--out", required=True, type=Path, help="output folder (results.csv, summary.json, *.png)")
-    p.add_argument("--workers", type=_workers, default=1, help="LocalCluster worker processes (0: run in this process without Dask); default 1")
+    p.add_argument("--workers", type=_workers, default=1, help="worker processes on this machine, forked from this one (0: run in this process); default 1")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="address of an existing Dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--runs", type=_positive_int, default=None, metavar="N", help="only the campaign's first N runs")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -1,4 +1,5 @@
-"""Monte Carlo campaigns: many seeded scenario runs on Dask, resumable, one CSV row per run.
+"""Monte Carlo campaigns: many seeded scenario runs on this machine's processes or a Dask cluster, resumable,
+one CSV row per run.
 
 A campaign file (``campaigns/*.toml``) names a base scenario and the dimensions sampled per run:
 
@@ -131,12 +132,14 @@ from __future__ import annotations
 import copy
 import csv
 import fnmatch
+import functools
 import hashlib
 import io
 import itertools
 import json
 import math
 import os
+import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -189,14 +192,13 @@ SCHEDULER_TIMEOUT = "10s"
 #: the most runs one campaign may have: results.csv is held in memory and rewritten after every
 #: run, so a bigger study is several campaigns (different seeds or --out folders)
 MAX_RUNS = 100_000
-#: runs in flight per Dask worker thread (the rest are submitted as earlier ones finish)
+#: runs in flight per worker process or Dask worker thread (the rest are submitted as earlier ones finish)
 _IN_FLIGHT_PER_THREAD = 2
+#: runs whose scenarios one worker process validates per task (:func:`_validate_runs`)
+_VALIDATE_CHUNK = 50
 #: results.csv and timings.csv are rewritten once this many times the last rewrite's duration has
 #: passed since it (≤ 5 % of the campaign's time spent writing)
 _REWRITE_FACTOR = 20.0
-#: the LocalCluster's Dask settings (:func:`_run_dask`): no worker profiler, slower ticks and system monitor
-_LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
-                         "distributed.admin.system-monitor.interval": "5s"}
 #: version of campaign.json's layout (2: per-file hashes of every input file)
 _META_FORMAT = 2
 _BASE_COLUMNS = ("run_id", "seed")
@@ -806,8 +808,8 @@ def run_campaign(
         Default :func:`rovctl.mission.simulate.run_sampled`. On Dask it must be importable (or
         cloudpickle-able) on the workers.
     workers : int
-        Size of the LocalCluster (processes, one thread each). 0 runs in this process, without
-        Dask (debugging, tests).
+        Worker processes on this machine (:class:`_LocalPool`: forked from this one where the platform
+        can). 0 runs in this process (debugging, tests).
     scheduler : str, optional
         Address of an existing Dask scheduler (``tcp://host:8786``); then ``workers`` is ignored.
         Its workers must see the scenario files at the same paths.
@@ -848,37 +850,36 @@ def run_campaign(
         except InputError as exc:
             raise InputError(f"{exc.reason}: {campaign.scenario}", campaign.source, "campaign.scenario") from None
     n_runs = _planned(campaign, max_runs)
-    if run_fn is None and _default_run_fn is _DEFAULT_RUN_FN:
-        # every run's scenario is validated before anything starts: a bad [fixed] key or a sampled
-        # value the scenario rejects is one line and exit 2 now, not 200 failed runs later; the
-        # loaded scenarios name every file the runs will read
-        input_files = set()
-        for spec in iter_run_specs(campaign, max_runs):
-            try:
-                scn = _validate_default(campaign.scenario, spec.overrides)
-            except InputError as exc:
-                raise InputError(f"run {spec.run_id}: {exc}", campaign.source) from None
-            input_files.update(scn.input_files)
-    else:
-        # a run function of our own cannot be looked into: the base scenario's bytes at least
-        input_files = {campaign.scenario} if campaign.scenario.is_file() else set()
-    meta = _check_fingerprint(campaign, out_dir, _input_hashes(campaign, input_files))
-    results_path = out_dir / "results.csv"
-    timings_path = out_dir / "timings.csv"
-    _, rows = read_results(results_path)
-    _, timings = read_results(timings_path)
-    pending = [run_id for run_id in range(n_runs) if run_id not in rows]
-    client = _connect(scheduler) if scheduler is not None and pending else None
-
+    # this machine's worker processes start first, forked before this process starts any thread of its own
+    # (the progress bar's, the pool's); they also validate the runs' scenarios
+    pool = _LocalPool(workers, preload=run_fn is None) if scheduler is None and workers > 0 else None
+    client = None
     try:
+        if run_fn is None and _default_run_fn is _DEFAULT_RUN_FN:
+            # every run's scenario is validated before anything starts: a bad [fixed] key or a sampled
+            # value the scenario rejects is one line and exit 2 now, not 200 failed runs later; the
+            # loaded scenarios name every file the runs will read
+            input_files = _validate_runs(campaign, max_runs, pool)
+        else:
+            # a run function of our own cannot be looked into: the base scenario's bytes at least
+            input_files = {campaign.scenario} if campaign.scenario.is_file() else set()
+        meta = _check_fingerprint(campaign, out_dir, _input_hashes(campaign, input_files))
+        results_path = out_dir / "results.csv"
+        timings_path = out_dir / "timings.csv"
+        _, rows = read_results(results_path)
+        _, timings = read_results(timings_path)
+        pending = [run_id for run_id in range(n_runs) if run_id not in rows]
+        client = _connect(scheduler) if scheduler is not None and pending else None
         out_dir.mkdir(parents=True, exist_ok=True)
         if meta is not None:
             write_json(out_dir / "campaign.json", meta)
-        n_new, elapsed = _run_pending(campaign, out_dir, n_runs, pending, rows, timings, run_fn, workers, client,
+        n_new, elapsed = _run_pending(campaign, out_dir, n_runs, pending, rows, timings, run_fn, pool, client,
                                       progress)
     finally:
         if client is not None:
             client.close()
+        if pool is not None:
+            pool.close()
     summary = summarize(campaign, out_dir, max_runs=max_runs)
     write_json(out_dir / "summary.json", summary)
     timing = {
@@ -897,9 +898,10 @@ def run_campaign(
     return {**summary, **timing}
 
 
-def _run_pending(campaign, out_dir, n_runs, pending, rows, timings, run_fn, workers, client, progress) -> tuple[int, float]:
-    """Run the ``pending`` run ids (of the first ``n_runs``), rewriting results.csv and timings.csv after
-    each; returns (runs executed, elapsed s)."""
+def _run_pending(campaign, out_dir, n_runs, pending, rows, timings, run_fn, pool, client, progress) -> tuple[int, float]:
+    """Run the ``pending`` run ids (of the first ``n_runs``) on the Dask ``client``, the :class:`_LocalPool`
+    ``pool`` or (neither) in this process, rewriting results.csv and timings.csv after each; returns (runs
+    executed, elapsed s)."""
     results_path = out_dir / "results.csv"
     timings_path = out_dir / "timings.csv"
     dim_names = campaign.dimension_names
@@ -936,11 +938,13 @@ def _run_pending(campaign, out_dir, n_runs, pending, rows, timings, run_fn, work
 
     specs = (run_spec(campaign, run_id) for run_id in pending)
     try:
-        if pending and client is None and workers == 0:
+        if pending and client is not None:
+            _run_dask(specs, run_fn, scenario, campaign.fingerprint()[:12], client, record)
+        elif pending and pool is not None:
+            pool.run(specs, run_fn, scenario, record)
+        else:
             for spec in specs:
                 record(_execute(run_fn, scenario, spec))
-        elif pending:
-            _run_dask(specs, run_fn, scenario, campaign.fingerprint()[:12], workers, client, record)
     finally:
         # also when the campaign ends by an exception (KeyboardInterrupt, SystemExit): the runs
         # recorded so far are kept
@@ -950,47 +954,166 @@ def _run_pending(campaign, out_dir, n_runs, pending, rows, timings, run_fn, work
     return n_new, time.perf_counter() - t0
 
 
-def _run_dask(specs, run_fn, scenario, tag, workers, client, record) -> None:
-    """Run ``specs`` on ``client`` (or on a LocalCluster of ``workers`` processes), a few per worker
-    thread in flight at a time, so that memory does not grow with the number of runs."""
-    try:
-        from distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
-    except ModuleNotFoundError:  # pragma: no cover - depends on the install
-        raise InputError("campaigns need dask distributed (pip install 'rovctl[campaign]'), or --workers 0") from None
-    cluster = None
-    if client is None:
-        import dask  # noqa: PLC0415
+def _run_dask(specs, run_fn, scenario, tag, client, record) -> None:
+    """Run ``specs`` on the Dask ``client``'s cluster, a few per worker thread in flight at a time, so that
+    memory does not grow with the number of runs."""
+    from distributed import as_completed  # noqa: PLC0415 - installed: the client exists
 
-        # what Dask does beside the runs, measured as CPU per thread over 40 robustness runs on 2 workers
-        # (load ≈ 4): each worker's event loop 6.0 s and the scheduler's 5.6 s, against 13 s of runs per
-        # worker; 1.8 s and 1.5 s with these settings. The workers' statistical profiler samples the running
-        # thread every 10 ms, the event loops tick every 20 ms and the system monitor reads psutil every
-        # 0.5 s — for a dashboard and profiles nobody reads here (the dashboard is not even served without
-        # bokeh). The nannies pass the settings on to the workers; a --scheduler cluster keeps its own.
-        with dask.config.set(_LOCAL_CLUSTER_CONFIG):
-            cluster = LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=40)
-        own = Client(cluster)
-    else:
-        own = None
-    use = client if client is not None else own
-    try:
-        threads = max(1, sum(use.nthreads().values()))
+    threads = max(1, sum(client.nthreads().values()))
 
-        def submit(spec):
-            return use.submit(_execute, run_fn, scenario, spec, key=f"rovctl-{tag}-run-{spec.run_id}", pure=False)
+    def submit(spec):
+        return client.submit(_execute, run_fn, scenario, spec, key=f"rovctl-{tag}-run-{spec.run_id}", pure=False)
 
-        done = as_completed([submit(spec) for spec in itertools.islice(specs, _IN_FLIGHT_PER_THREAD * threads)])
-        for fut in done:
-            record(fut.result())
-            nxt = next(specs, None)
+    done = as_completed([submit(spec) for spec in itertools.islice(specs, _IN_FLIGHT_PER_THREAD * threads)])
+    for fut in done:
+        record(fut.result())
+        nxt = next(specs, None)
+        if nxt is not None:
+            done.add(submit(nxt))
+
+
+def _ignore_interrupt() -> None:
+    """A worker process's start: Ctrl-C is the campaign's to handle (it keeps the runs done and stops the
+    workers), not a traceback from every worker."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+class _LocalPool:
+    """``workers`` processes of this machine that fly the runs, a few in flight each.
+
+    They are forked from this process where the platform has ``fork`` — they start with its imports (the
+    closed loop's modules with ``preload``) and caches, no interpreter start-up — and spawned elsewhere.
+    A run that kills its process (a crash in compiled code, the out-of-memory killer) breaks the pool:
+    the runs then in flight are flown again one at a time in a new pool, and the one that kills its
+    process alone is recorded as failed; the others' results are kept.
+
+    Why not Dask's LocalCluster, which ``--workers`` started before: its scheduler, nannies, event loops
+    and workers' start cost as much as the runs do on this 2-core machine. Measured with 40 robustness MRAC
+    runs (campaigns/robustness.toml's dimensions, ``controller = "mrac"``), each beside the same two other
+    jobs: a LocalCluster of 2 workers 46.9 s wall and 43.6 s of CPU, this pool of 2 processes 22.4 s and
+    29.8 s, the runs one after the other in one process 29.7 s and 29.3 s (``/usr/bin/time rovctl campaign
+    … --workers 2`` and ``--workers 0``). A cluster of machines is what Dask is for: ``--scheduler``.
+    """
+
+    def __init__(self, workers: int, preload: bool = False):
+        import multiprocessing  # noqa: PLC0415
+
+        if preload:  # the closed loop's modules, imported once here instead of once per process
+            from ..mission import simulate  # noqa: F401, PLC0415
+        self.workers = int(workers)
+        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        self._context = multiprocessing.get_context(method)
+        self._executor = None
+        self._start()
+
+    def _start(self) -> None:
+        from concurrent.futures import ProcessPoolExecutor  # noqa: PLC0415
+
+        self._executor = ProcessPoolExecutor(self.workers, mp_context=self._context, initializer=_ignore_interrupt)
+        self._executor.submit(int).result()  # with fork, every process starts now, before the pool's own thread
+
+    def close(self, terminate: bool = False) -> None:
+        """Stop the processes: after their runs, or at once (``terminate``: an interrupt or an error)."""
+        if self._executor is None:
+            return
+        if terminate:
+            for p in list(getattr(self._executor, "_processes", {}).values()):
+                p.terminate()
+        self._executor.shutdown(wait=True, cancel_futures=True)
+        self._executor = None
+
+    def map(self, fn, items) -> Iterator:
+        """``fn(item)`` for every item, in the items' order, a few in flight per process."""
+        pending: list = []
+        items = iter(items)
+        for item in itertools.islice(items, _IN_FLIGHT_PER_THREAD * self.workers):
+            pending.append(self._executor.submit(fn, item))
+        while pending:
+            fut = pending.pop(0)
+            out = fut.result()
+            nxt = next(items, None)
             if nxt is not None:
-                done.add(submit(nxt))
-    finally:
-        if own is not None:
-            own.close()
-        if cluster is not None:
-            cluster.close()
+                pending.append(self._executor.submit(fn, nxt))
+            yield out
+
+    def run(self, specs, run_fn, scenario: str, record) -> None:
+        """:func:`_execute` every spec, ``record`` (in this process) each result as it comes."""
+        from concurrent.futures import FIRST_COMPLETED, wait  # noqa: PLC0415
+        from concurrent.futures.process import BrokenProcessPool  # noqa: PLC0415
+
+        in_flight: dict = {}
+
+        def submit(spec) -> None:
+            in_flight[self._executor.submit(_execute, run_fn, scenario, spec)] = spec
+
+        try:
+            for spec in itertools.islice(specs, _IN_FLIGHT_PER_THREAD * self.workers):
+                submit(spec)
+            while in_flight:
+                done, _ = wait(list(in_flight), return_when=FIRST_COMPLETED)
+                for fut in done:
+                    if fut not in in_flight:
+                        continue
+                    try:
+                        result = fut.result()
+                    except BrokenProcessPool:  # a process died: which of the runs in flight killed it?
+                        suspects = sorted(in_flight.values(), key=lambda sp: sp.run_id)
+                        in_flight.clear()
+                        for sp in suspects:
+                            record(self._alone(_execute, run_fn, scenario, sp))
+                        break
+                    del in_flight[fut]
+                    record(result)
+                while len(in_flight) < _IN_FLIGHT_PER_THREAD * self.workers:
+                    nxt = next(specs, None)
+                    if nxt is None:
+                        break
+                    submit(nxt)
+        except BaseException:
+            self.close(terminate=True)  # an interrupt: the runs recorded so far are written by the caller
+            raise
+
+    def _alone(self, fn, run_fn, scenario: str, spec) -> dict:
+        """One run in a new pool, alone: its record, or a failed one if its process dies."""
+        from concurrent.futures.process import BrokenProcessPool  # noqa: PLC0415
+
+        self.close(terminate=True)
+        self._start()
+        try:
+            return self._executor.submit(fn, run_fn, scenario, spec).result()
+        except BrokenProcessPool:
+            self.close(terminate=True)
+            self._start()
+            return {"run_id": spec.run_id, "status": "failed", "metrics": {},
+                    "error": "its worker process died (a crash in compiled code, or killed, e.g. out of memory)"}
+
+
+def _validate_range(scenario_path, campaign: Campaign, bounds) -> tuple[set, str | None]:
+    """:func:`_validate_default` of runs ``bounds[0] … bounds[1] − 1``: the files they read, or the first
+    bad run's one-line error."""
+    files: set = set()
+    for run_id in range(*bounds):
+        spec = run_spec(campaign, run_id)
+        try:
+            files.update(_validate_default(scenario_path, spec.overrides).input_files)
+        except InputError as exc:
+            return files, f"run {spec.run_id}: {exc}"
+    return files, None
+
+
+def _validate_runs(campaign: Campaign, max_runs: int | None, pool: "_LocalPool | None") -> set:
+    """Load every run's scenario (InputError, naming the first bad run, if one does not load); the union of the
+    files they read. In chunks of :data:`_VALIDATE_CHUNK` runs on the pool's processes when there are several."""
+    n = _planned(campaign, max_runs)
+    chunks = ((a, min(a + _VALIDATE_CHUNK, n)) for a in range(0, n, _VALIDATE_CHUNK))
+    fn = functools.partial(_validate_range, campaign.scenario, campaign)
+    results = pool.map(fn, chunks) if pool is not None and pool.workers > 1 and n > _VALIDATE_CHUNK else map(fn, chunks)
+    files: set = set()
+    for got, error in results:  # in run order: the first bad run is the one named
+        if error is not None:
+            raise InputError(error, campaign.source)
+        files |= got
+    return files
 
 
 # --------------------------------------------------------------------------------------------
