@@ -326,3 +326,31 @@ def test_tether_dimensions_set_the_truth_plant_s_umbilical(tmp_path):
         assert sc.plant.umbilical == s.values["umbilical"]
         assert sc.umbilical.length == s.values["tether_length"]
     assert specs[0].seed == specs[1].seed and specs[0].values["tether_length"] == specs[1].values["tether_length"]
+
+
+def test_rewrites_that_keep_rows_formatted_give_the_bytes_of_one_write(tmp_path):
+    """results.csv rewritten as runs come (the rows' lines kept between rewrites, a metric that appears
+    late adding a column, a row replaced by a new one) holds the bytes ``csv.DictWriter`` writes for the
+    final rows at once — the independent reference: the standard library's writer on the whole table."""
+    import csv
+    import io
+
+    dims = ["current_speed"]
+    rows: dict = {}
+    lines: dict = {}
+    out = tmp_path / "results.csv"
+    for i in (3, 0, 7, 1, 2, 9):
+        rows[i] = {"run_id": str(i), "seed": str(100 + i), "current_speed": repr(0.01 * i), "status": "ok",
+                   "error": "", "m": repr(i * 1.5)}
+        if i == 7:
+            rows[i]["late_metric"] = "x, with a comma"  # a new column: every row's line is formatted again
+        campaign_mod._write_results(out, rows, dims, lines=lines)
+    rows[0] = dict(rows[0], status="failed", error='it said "no"\nthen stopped')  # replaced, not edited
+    campaign_mod._write_results(out, rows, dims, lines=lines)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=["run_id", "seed", "current_speed", "status", "error", "late_metric", "m"],
+                       lineterminator="\n", restval="")
+    w.writeheader()
+    for i in sorted(rows):
+        w.writerow(rows[i])
+    assert out.read_text() == buf.getvalue()

@@ -96,8 +96,8 @@ renamed into place, so a kill at any point leaves the previous complete file; va
 with ``repr`` and re-read as text, so a resumed campaign ends with a file identical to an
 uninterrupted one. The rewrite waits until :data:`_REWRITE_FACTOR` times the last rewrite's
 duration has passed since it (and is always made at the end): a few-hundred-row file is rewritten
-after every run, while a 10⁵-row one (≈ 58 MB, ≈ 12 s to write on this loaded 2-core machine) is
-not rewritten 10⁵ times — writing stays below 1/(1 + factor) of the campaign's time, and a kill
+after every run, while a 10⁵-row one (≈ 60 MB: ≈ 6 s to format and write once on this loaded 2-core
+machine, ≈ 0.9 s to rewrite with the lines of the rows already written kept) is not rewritten 10⁵ times — writing stays below 1/(1 + factor) of the campaign's time, and a kill
 loses at most the runs since the last rewrite, which the resumed campaign runs again.
 
 ``DIR/campaign.json`` fingerprints the campaign so that results of a different campaign, or of the
@@ -692,17 +692,38 @@ def read_results(path) -> tuple[list[str], dict[int, dict[str, str]]]:
     return cols, rows
 
 
-def _write_results(path: Path, rows: Mapping[int, Mapping[str, str]], dim_names=(), status: bool = True) -> None:
+def _write_results(path: Path, rows: Mapping[int, Mapping[str, str]], dim_names=(), status: bool = True,
+                   lines: dict | None = None) -> None:
+    """Rewrite ``path`` (atomically) with ``rows``, sorted by run id, under the columns they have.
+
+    ``lines`` (a dict kept by the caller between rewrites) holds each row's CSV line with the columns it
+    was written under: a rewrite formats only the rows added since (or every row when a new metric
+    adds a column), so rewriting a 1 000-row results.csv after each run costs a join, not 1 000 rows
+    through ``csv`` (62 ms of CPU each time, measured under load ≈ 2.5). The bytes are the same.
+    """
     fixed = list(_BASE_COLUMNS) + list(dim_names) + (list(_STATUS_COLUMNS) if status else [])
-    extra = sorted({k for r in rows.values() for k in r if k not in fixed})
-    cols = fixed + extra
+    lines = {} if lines is None else lines
+    keys = lines.setdefault("keys", set())
+    for rid, row in rows.items():
+        if lines.get(rid, (None,))[0] is not row:  # rows are not changed in place: a new dict is a new row
+            keys.update(row)
+    cols = fixed + sorted(k for k in keys if k not in fixed)
+    key = tuple(cols)
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n", restval="")
-    w.writeheader()
-    for rid in sorted(rows):
-        w.writerow(rows[rid])
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    out = [buf.getvalue()]
+    for rid in sorted(k for k in rows):
+        row = rows[rid]
+        got = lines.get(rid)
+        if got is None or got[0] is not row or got[1] != key:
+            buf.seek(0)
+            buf.truncate()
+            w.writerow([row.get(c, "") for c in cols])
+            got = lines[rid] = (row, key, buf.getvalue())
+        out.append(got[2])
     with atomic_write(path, newline="") as fh:
-        fh.write(buf.getvalue())
+        fh.write("".join(out))
 
 
 def _sha256(path: Path) -> str:
@@ -915,13 +936,15 @@ def _run_pending(campaign, out_dir, n_runs, pending, rows, timings, run_fn, pool
                file=sys.stderr)
 
     written = {"at": -math.inf, "cost": 0.0, "unwritten": 0}
+    result_lines: dict = {}  # each row's formatted line, kept between rewrites (_write_results)
+    timing_lines: dict = {}
 
     def write() -> None:
         t = time.perf_counter()
         # timings first: a kill between the two writes leaves a timing row without a result row,
         # which the resumed run simply overwrites
-        _write_results(timings_path, timings, status=False)
-        _write_results(results_path, rows, dim_names)
+        _write_results(timings_path, timings, status=False, lines=timing_lines)
+        _write_results(results_path, rows, dim_names, lines=result_lines)
         now = time.perf_counter()
         written.update(at=now, cost=now - t, unwritten=0)
 
