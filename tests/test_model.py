@@ -352,3 +352,21 @@ def test_wrap_angle_is_one_rule_for_numbers_arrays_and_expressions():
         val, der = f(v)
         assert float(val) == pytest.approx(float(wrap_angle(float(v))), abs=1e-12)
         assert float(der) == 1.0  # a shift by whole turns: slope one
+
+
+def test_rotations_of_many_poses_are_each_pose_s_rotation_bit_for_bit():
+    """``rotations`` (one mapped Function evaluated into numpy memory) gives, pose by pose, exactly what
+    ``rotation`` gives for the pose alone, and an orthonormal matrix with det +1 (a physical law:
+    a rotation), for poses over the whole attitude range; no pose is an empty array."""
+    from rovctl.vessel.model import rotation, rotations
+
+    rng = np.random.default_rng(5)
+    T = np.column_stack([rng.uniform(-np.pi, np.pi, 257), rng.uniform(-1.5, 1.5, 257), rng.uniform(-np.pi, np.pi, 257)])
+    R = rotations(T)
+    assert R.shape == (257, 3, 3)
+    for i in range(257):
+        np.testing.assert_array_equal(R[i], rotation(T[i]))
+    # orthonormal to 1e-15: a few ulps of products of sines and cosines
+    np.testing.assert_allclose(np.einsum("nij,nkj->nik", R, R), np.broadcast_to(np.eye(3), R.shape), atol=1e-15)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-14)
+    assert rotations(np.zeros((0, 3))).shape == (0, 3, 3)

@@ -151,8 +151,16 @@ def rotations(Thetas) -> np.ndarray:
     if T.shape[0] == 0:
         return np.zeros((0, 3, 3))
     rotation(np.zeros(3))
-    out = _ROTATION[0].map(T.shape[0])(T.T).full()  # (3, 3n): R_i in columns 3i … 3i + 2
-    return out.reshape(3, T.shape[0], 3).transpose(1, 0, 2)
+    # evaluated into numpy memory through the Function's buffer (CasADi's DM in and out cost 3× the
+    # evaluation: 20 ms against 5 ms for a survey's 5 752 poses); the input (3, n) column-major is T's
+    # rows, the output (3, 3n) column-major holds R_i's columns: out[i, c, r] = R_i[r, c]
+    buf, trigger = _ROTATION[0].map(T.shape[0]).buffer()
+    T = np.ascontiguousarray(T)
+    out = np.empty((T.shape[0], 3, 3))
+    buf.set_arg(0, memoryview(T))
+    buf.set_res(0, memoryview(out))
+    trigger()
+    return out.transpose(0, 2, 1)
 
 
 def angular_transform(Theta):
