@@ -358,13 +358,15 @@ def test_rotations_of_many_poses_are_each_pose_s_rotation_bit_for_bit():
     """``rotations`` (one mapped Function evaluated into numpy memory) gives, pose by pose, exactly what
     ``rotation`` gives for the pose alone, and an orthonormal matrix with det +1 (a physical law:
     a rotation), for poses over the whole attitude range; no pose is an empty array."""
+    from rovctl.vessel import model as model_mod
     from rovctl.vessel.model import rotation, rotations
 
     rng = np.random.default_rng(5)
-    T = np.column_stack([rng.uniform(-np.pi, np.pi, 257), rng.uniform(-1.5, 1.5, 257), rng.uniform(-np.pi, np.pi, 257)])
+    n = 2 * model_mod._ROTATIONS_BLOCK + 57  # two whole blocks and a part of one
+    T = np.column_stack([rng.uniform(-np.pi, np.pi, n), rng.uniform(-1.5, 1.5, n), rng.uniform(-np.pi, np.pi, n)])
     R = rotations(T)
-    assert R.shape == (257, 3, 3)
-    for i in range(257):
+    assert R.shape == (n, 3, 3)
+    for i in range(n):
         np.testing.assert_array_equal(R[i], rotation(T[i]))
     # orthonormal to 1e-15: a few ulps of products of sines and cosines
     np.testing.assert_allclose(np.einsum("nij,nkj->nik", R, R), np.broadcast_to(np.eye(3), R.shape), atol=1e-15)
