@@ -372,3 +372,19 @@ def test_rotations_of_many_poses_are_each_pose_s_rotation_bit_for_bit():
     np.testing.assert_allclose(np.einsum("nij,nkj->nik", R, R), np.broadcast_to(np.eye(3), R.shape), atol=1e-15)
     np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-14)
     assert rotations(np.zeros((0, 3))).shape == (0, 3, 3)
+
+
+def test_rotations_from_several_threads_at_once_are_each_thread_s_own():
+    """Threads (a Dask worker's) share the one evaluation buffer of ``rotations`` and take turns: each gets
+    the matrices of its own poses, as computed alone."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from rovctl.vessel.model import rotations
+
+    rng = np.random.default_rng(9)
+    poses = [rng.uniform(-1.0, 1.0, (3000, 3)) for _ in range(8)]
+    alone = [rotations(p).copy() for p in poses]
+    with ThreadPoolExecutor(4) as ex:
+        together = list(ex.map(lambda p: rotations(p).copy(), poses * 4))
+    for i, R in enumerate(together):
+        np.testing.assert_array_equal(R, alone[i % 8])

@@ -30,6 +30,7 @@ K_cd (``D_l_i``, ``D_q_i``, ``K_cd_i``), the four restoring parameters ``W_minus
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -151,28 +152,31 @@ def rotations(Thetas) -> np.ndarray:
     if T.shape[0] == 0:
         return np.zeros((0, 3, 3))
     rotation(np.zeros(3))
-    if len(_ROTATION) == 1:  # one map of a fixed width, built once: a map per n costs 5 ms to build
-        buf, trigger = _ROTATION[0].map(_ROTATIONS_BLOCK).buffer()
-        arg, res = np.zeros((_ROTATIONS_BLOCK, 3)), np.empty((_ROTATIONS_BLOCK, 3, 3))
-        buf.set_arg(0, memoryview(arg))
-        buf.set_res(0, memoryview(res))
-        _ROTATION.append((buf, trigger, arg, res))
+    with _ROTATIONS_LOCK:
+        if len(_ROTATION) == 1:  # one map of a fixed width, built once: a map per n costs 5 ms to build
+            buf, trigger = _ROTATION[0].map(_ROTATIONS_BLOCK).buffer()
+            arg, res = np.zeros((_ROTATIONS_BLOCK, 3)), np.empty((_ROTATIONS_BLOCK, 3, 3))
+            buf.set_arg(0, memoryview(arg))
+            buf.set_res(0, memoryview(res))
+            _ROTATION.append((buf, trigger, arg, res))
     # evaluated into numpy memory through the Function's buffer (CasADi's DM in and out cost 3× the
     # evaluation: 20 ms against 5 ms for a survey's 5 752 poses); the input (3, n) column-major is the
     # poses' rows, the output (3, 3n) column-major holds R_i's columns: res[i, c, r] = R_i[r, c]
     _, trigger, arg, res = _ROTATION[1]
     n = T.shape[0]
     out = np.empty((n, 3, 3))
-    for a in range(0, n, _ROTATIONS_BLOCK):
-        k = min(_ROTATIONS_BLOCK, n - a)
-        arg[:k] = T[a:a + k]
-        trigger()
-        out[a:a + k] = res[:k]
+    with _ROTATIONS_LOCK:  # one buffer per process: threads (a Dask worker's) take turns
+        for a in range(0, n, _ROTATIONS_BLOCK):
+            k = min(_ROTATIONS_BLOCK, n - a)
+            arg[:k] = T[a:a + k]
+            trigger()
+            out[a:a + k] = res[:k]
     return out.transpose(0, 2, 1)
 
 
 #: poses per evaluation of :func:`rotations` (the last block's unused rows hold the block before's poses)
 _ROTATIONS_BLOCK = 1024
+_ROTATIONS_LOCK = threading.Lock()
 
 
 def angular_transform(Theta):
