@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from rovctl.errors import InputError
-from rovctl.mission.compiled import eligible
+from rovctl.mission.compiled import eligible, family
 from rovctl.mission.scenario import load_scenario
 from rovctl.mission.simulate import run
 
@@ -26,9 +26,23 @@ from conftest import SURVEY_VALUE_CHANGES, engine_disagreements
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((ROOT / "scenarios").glob("*.toml"))
 BOTH = [p for p in SHIPPED if eligible(load_scenario(p))[0]]
+#: the mission family's scenarios (the sea trial on the measurements, the tether pull, the identification
+#: manoeuvre) agree in tests/test_engines_families.py, which also compares their metrics and θ̂
+MISSION = [p for p in BOTH if family(load_scenario(p))[0] == "mission"]
+HERE = [p for p in BOTH if p not in MISSION]
 
 
-@pytest.mark.parametrize("path", BOTH, ids=[p.stem for p in BOTH])
+def test_every_shipped_scenario_both_engines_run_has_its_agreement_test():
+    """Between this file and tests/test_engines_families.py every shipped scenario the compiled engine runs is
+    flown on both engines over its whole length; the ones left on the Python engine need Python in the loop."""
+    import test_engines_families as families
+
+    assert {p.stem for p in MISSION} == set(families.AGREEMENT_TESTS)
+    left = {p.stem: eligible(load_scenario(p))[1] for p in SHIPPED if p not in BOTH}
+    assert set(left) == {"bluerov2_tether"} and "MoorDyn" in left["bluerov2_tether"], left
+
+
+@pytest.mark.parametrize("path", HERE, ids=[p.stem for p in HERE])
 def test_engines_agree_over_the_whole_mission(path):
     sc = load_scenario(path)
     fast, slow = run(sc, engine="compiled"), run(sc, engine="python")

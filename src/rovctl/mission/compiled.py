@@ -13,8 +13,10 @@ rounding (``tests/test_engines.py``: 1e-9 over every shipped scenario both run, 
 
 :func:`rovctl.mission.simulate.run` chooses this engine automatically where it applies (:func:`eligible`);
 a survey flown by the NMPC runs its solver in Python between compiled calls, one per solve
-(:class:`ThrustSurveyLoop`: everything around the solve composed as above); scenarios that need Python in
-the loop (the MoorDyn tether, the observer) run on the Python engine, and ``engine="compiled"`` says why not.
+(:class:`ThrustSurveyLoop`: everything around the solve composed as above); the other missions flown by the
+MRAC — on the measurements, with thrusters, a current, an applied tether force and its load cell, or an
+excitation manoeuvre — are :class:`MissionLoop`'s; scenarios that need Python in the loop (the MoorDyn
+tether, the observer) run on the Python engine, and ``engine="compiled"`` says why not.
 """
 
 from __future__ import annotations
@@ -30,46 +32,54 @@ from ..guidance.reference import REFERENCE_NAMES
 from .supervisor import CONDITIONS
 
 __all__ = ["family", "eligible", "SURVEY_VALUE_FIELDS", "warm_key", "ChunkedLoop", "RowLog", "thesis_step_function",
-           "ThesisLoop", "SurveyLoop", "ThrustSurveyLoop"]
+           "ThesisLoop", "SurveyLoop", "ThrustSurveyLoop", "MissionLoop"]
 
 
 def family(s) -> tuple[str | None, str]:
-    """Which compiled family scenario ``s`` belongs to ("thesis", "survey" or "survey_nmpc"), or None and why not.
+    """Which compiled family scenario ``s`` belongs to ("thesis", "mission", "survey" or "survey_nmpc"), or None
+    and why not.
 
-    Python stays in the loop for the MoorDyn tether, the observer and excitation manoeuvres;
-    the thesis family is waypoint guidance with generalised actuation; the survey family is bottom
-    following with LOS / ILOS guidance, QP/pinv/thesis allocation, thrusters, currents and faults, with the
-    MRAC composed into the step; "survey_nmpc" is the same survey flown by the NMPC, whose solver is called
-    from Python between compiled calls (:class:`ThrustSurveyLoop`).
+    Python stays in the loop for the MoorDyn tether and the observer; the thesis family is waypoint
+    guidance with generalised actuation on the true state; the mission family is every other mission
+    without a survey flown by the MRAC (:class:`MissionLoop`: waypoints or an excitation manoeuvre, on
+    the true state or the measurements, allocated thrusters, currents, an applied tether force and the
+    load cell's feed-forward); the survey family is bottom following with LOS / ILOS guidance,
+    QP/pinv/thesis allocation, thrusters, currents and faults, with the MRAC composed into the step;
+    "survey_nmpc" is the same survey flown by the NMPC, whose solver is called from Python between
+    compiled calls (:class:`ThrustSurveyLoop`).
     """
     common = [
         (s.controller_type in ("mrac", "nmpc"),
          f"the {s.controller_type} controller's step Function is not composed into the compiled loop yet"),
         (s.controller_type != "nmpc" or s.survey is not None,
          "the NMPC runs on the compiled engine in surveys only (waypoint missions run in Python)"),
-        (s.state_source == "true", "the controller uses measurements or the observer (Python in the loop)"),
+        (s.state_source != "observer", "the controller uses the observer (Python in the loop)"),
         (s.plant.umbilical != "moordyn", "the MoorDyn tether runs in Python"),
-        (s.tether_force is None,
-         "the applied tether force is coupled at every plant substep (Python engine)"),
-        (s.feed_forward == "none", "the tether feed-forward reads the load cell in Python"),
-        (s.excitation is None, "excitation manoeuvres run in Python"),
-        (s.guidance is not None, "no guidance"),
+        (s.guidance is not None or s.excitation is not None, "no guidance"),
     ]
     for ok, why in common:
         if not ok:
             return None, why
     if s.survey is None:
-        checks = [
-            (s.plant.actuation == "generalised", "waypoint missions with allocated thrusters run in Python"),
-            (s.guidance.type == "waypoints", "line guidance without a survey runs in Python"),
-            (abs(s.thrust_dt - s.controller_dt) < 1e-12, "thrust rate differs from controller rate"),
-            (s.current is None, "currents without a survey run in Python"),
-            (not s.faults.failures, "faults without a survey run in Python"),
-            (s.plant.thruster_time_constant == 0.0, "thruster dynamics without a survey run in Python"),
+        thesis = [
+            s.state_source == "true", s.plant.actuation == "generalised", s.guidance is not None
+            and s.guidance.type == "waypoints", abs(s.thrust_dt - s.controller_dt) < 1e-12, s.current is None,
+            not s.faults.failures, s.plant.thruster_time_constant == 0.0, s.tether_force is None,
+            s.feed_forward == "none", s.excitation is None,
         ]
-        family_name = "thesis"
+        if all(thesis):
+            return "thesis", ""
+        checks = [
+            (s.excitation is not None or s.guidance.type == "waypoints", "line guidance without a survey runs in Python"),
+            (not s.faults.failures, "faults without a survey run in Python"),
+        ]
+        family_name = "mission"
     else:
         checks = [
+            (s.state_source == "true", "a survey on the measurements runs in Python"),
+            (s.tether_force is None, "an applied tether force in a survey runs in Python"),
+            (s.feed_forward == "none", "the tether feed-forward in a survey runs in Python"),
+            (s.excitation is None, "an excitation manoeuvre in a survey runs in Python"),
             (s.plant.actuation != "generalised", "a survey with generalised actuation runs in Python"),
             (s.guidance.type in ("los", "ilos"), "a survey with waypoint guidance runs in Python"),
         ]
@@ -207,10 +217,11 @@ class _Layout:
 
 #: Scenario fields that reach the survey loop's step only as *values* — its inputs and constants (the
 #: plant's θ, the current's samples, the sonar's draws, the seabed's depths drawn from the seed), never
-#: its graph. :func:`warm_key` leaves them out for the survey family, so a
+#: its graph. :func:`warm_key` leaves them out for the survey and mission families, so a
 #: campaign's sample that changes only these (the robustness dimensions) loads the compiled library
-#: without building the step. ``tests/test_engines.py`` varies each one and checks that the step's own
-#: serialised digest does not change — a field listed here wrongly fails that test, not a run.
+#: without building the step. ``tests/test_engines.py`` (surveys) and ``tests/test_engines_families.py``
+#: (missions) vary each one and check that the step's own serialised digest does not change — a field
+#: listed here wrongly fails those tests, not a run.
 SURVEY_VALUE_FIELDS = (
     ("scenario", "name"), ("scenario", "description"), ("scenario", "seed"),
     ("plant", "parameter_error"), ("plant", "theta"),
@@ -237,8 +248,8 @@ def _without(d: dict, fields) -> dict:
 
 def warm_key(s, kind: str, chunk: int) -> str:
     """The key of a scenario's compiled loop by what its graph is built from: rovctl's source, the CasADi
-    and numpy versions, the resolved scenario (less, for the survey family, :data:`SURVEY_VALUE_FIELDS`,
-    which enter the step as values) and the bytes of every file it read.
+    and numpy versions, the resolved scenario (less, for the survey and mission families,
+    :data:`SURVEY_VALUE_FIELDS`, which enter the step as values) and the bytes of every file it read.
 
     The same scenario run again — or a campaign sample differing only in value fields — finds its
     library without building the step's graph; a structurally changed scenario misses and builds, then
@@ -252,7 +263,7 @@ def warm_key(s, kind: str, chunk: int) -> str:
     from .scenario import scenario_to_dict
 
     d = scenario_to_dict(s)
-    if kind in ("survey", "survey_thrust"):
+    if kind in ("survey", "survey_thrust", "mission"):
         d = _without(d, SURVEY_VALUE_FIELDS)
     h = hashlib.sha256()
     h.update(json.dumps({"kind": kind, "chunk": int(chunk), "source": _source_digest(), "numpy": np.__version__,
@@ -560,6 +571,149 @@ class ThrustSurveyLoop(SurveyLoop):
         ``rows`` as in :meth:`SurveyLoop.run_chunk`."""
         self.z, rows, carry = self.loop.run_chunk(self.z, u, rows)
         return (rows, *self._controller_inputs(carry))
+
+
+class MissionLoop(SurveyLoop):
+    """A mission without a survey, flown by the MRAC, on the compiled engine (the "mission" family).
+
+    The runtime objects are the Python engine's (:func:`rovctl.mission.simulate._assemble`); their step
+    Functions are composed in the order :func:`rovctl.mission.simulate._run_python` calls them:
+
+    1. what the controller sees: the true state, or the sensors' measurement law
+       (:func:`rovctl.mission.loop.measurement_function`) with the sample's draws as inputs;
+    2. the guidance: the waypoint law's step Function, or the excitation manoeuvre's reference at the
+       sample's time (:func:`rovctl.studies.excitation.excitation_reference_function`);
+    3. the MRAC; at a thrust instant the load cell's feed-forward of the tether wrench it read
+       (:func:`rovctl.world.tether_force.load_cell_function`) added to its τ, then the allocation and the
+       thruster chain (:meth:`rovctl.mission.loop.Actuation.step_function`), or τ clipped to ±tau_max and
+       held (generalised actuation);
+    4. the row; the plant over the period with the current's next value — with an applied tether force,
+       substep by substep, the tether's Function at each substep's pose
+       (:func:`rovctl.world.tether_force.tether_force_step_function`) as the Python engine couples it.
+
+    The supervisor is not composed: with the true state or the measurements, no sonar, no solver and no
+    thruster failure (:func:`family`), none of its conditions can occur and it stays in mission mode.
+    Every draw — the sensors' instants, drop-outs and noise, the current's normals, the load cell's noise —
+    comes from the same objects in the same order as the Python engine and enters as a sample's inputs,
+    drawn chunk by chunk (:func:`rovctl.mission.simulate._mission_inputs`).
+    """
+
+    NAME = "rovctl_mission_loop"
+    CHUNK = 400
+
+    def __init__(self, L, chunk: int | None = None):
+        chunk = self.CHUNK if chunk is None else int(chunk)
+        self.L = L
+        self.dt = L.dt
+        constants = [L.plant.theta, L.plant.mass_inverse, *L.controller._constants()]
+        self._load_or_build(L, "mission", chunk, constants)
+        z = dict.fromkeys(self.Z.slices, None)
+        z["x"], z["th"], z["tau_cmd"] = L.plant.x, L.controller.theta_hat, L.act.tau_cmd
+        z["g"] = L.guidance.state
+        z["a"] = np.zeros(6) if L.act.generalised else L.act.state
+        z["vc"] = L.current.velocity if L.current is not None else np.zeros(3)
+        if "y" in self.Z:
+            z["y"] = L.sensors.state
+        if "clock" in self.Z:
+            # the load cell reads the tether object's wrench (at construction: at η₀, t = 0); the log's
+            # tau_ext is the coupled wrench of the last substep, 0 before the first
+            z["clock"], z["tau_load"], z["tau_log"] = L.tether.state, L.tether.tau_ext, np.zeros(6)
+        self.z = np.concatenate([np.asarray(z[k], float).ravel() for k in self.Z.slices])
+        if self.z.size != self.Z.size:
+            raise RuntimeError(f"the mission loop's state has {self.z.size} entries, its library {self.Z.size}")
+
+    def compose(self, L) -> ca.Function:
+        """The period step ``mission_step(z, u, theta_true, plant_mass_inverse, gains, …, dt) -> (z_next, row)``
+        of the runtime objects ``L``, its layouts in ``Z``, ``U`` and ``R`` (nothing compiled)."""
+        s, dt = L.s, L.dt
+        mrac, act, plant = L.controller, L.act, L.plant
+        n = len(act.chain.names)
+        nth = mrac.model.n_theta
+        excitation = s.excitation is not None
+        measured = s.state_source == "measured"
+        tether, ff = L.tether, L.feed_forward
+        gfn = None if excitation else L.guidance.prepare(dt)
+        afn = None if act.generalised else act.step_function(dt)
+
+        Z = _Layout()
+        for name, size in (("x", 12), ("g", 0 if excitation else gfn.nnz_in(0)), ("th", nth),
+                           ("a", 6 if act.generalised else afn.nnz_in(0)), ("tau_cmd", 6), ("vc", 3),
+                           *((("y", 13),) if measured else ()),
+                           *((("clock", 1), ("tau_load", 6), ("tau_log", 6)) if tether is not None else ())):
+            Z.add(name, size)
+        U = _Layout()
+        for name, size in (("t", 1), ("command", 1), ("vc_next", 3),
+                           *((("fresh", 1), ("noise", 12), ("outlier", 1), ("direction", 2)) if measured else ()),
+                           *((("ff_noise", 3),) if ff is not None else ())):
+            U.add(name, size)
+        self.Z, self.U = Z, U
+
+        z = ca.MX.sym("z", Z.size)
+        u = ca.MX.sym("u", U.size)
+        pfn = plant.period_function
+        th_true = ca.MX.sym("theta_true", pfn.sparsity_in(2))
+        m_inv = ca.MX.sym("plant_mass_inverse", pfn.sparsity_in(5))
+        mc = [ca.MX.sym("gains", 24), ca.MX.sym("gamma", nth), ca.MX.sym("dead_zone"), ca.MX.sym("sigma"),
+              ca.MX.sym("theta_0", nth), ca.MX.sym("theta_min", nth), ca.MX.sym("theta_max", nth), ca.MX.sym("dt")]
+        Zs = {k: z[v] for k, v in Z.slices.items()}
+        Us = {k: u[v] for k, v in U.slices.items()}
+        x = Zs["x"]
+
+        # 1. what the controller sees
+        if measured:
+            y_next, seen_next, x_ctrl = L.sensors.function(Zs["y"][0:12], Zs["y"][12], x, Us["fresh"], Us["noise"],
+                                                           Us["outlier"], Us["direction"])
+        else:
+            x_ctrl = x
+        # 2. the guidance (the Python engine gives it no depth reference: z_ref_valid 0)
+        if excitation:
+            ref, g_next = L.guidance.function(Us["t"]), Zs["g"]
+        else:
+            g_next, ref = gfn(Zs["g"], x_ctrl[0:6], x_ctrl[6:12], 0, 0)
+        # 3. the MRAC, the feed-forward, the actuation
+        eta_d, eta_dot_d, eta_ddot_d, nu_d = ref[0:6], ref[6:12], ref[12:18], ref[18:24]
+        tau, th_next, _, _ = mrac.function(x_ctrl, eta_d, eta_dot_d, eta_ddot_d, nu_d, Zs["th"],
+                                           1.0 if mrac.underactuated else 0.0, *mc)
+        out = tau
+        if ff is not None:  # the load cell reads the tether's wrench now (the last substep's)
+            out = tau + ff.load_cell(Zs["tau_load"], Us["ff_noise"])[1]
+        command = Us["command"] > 0.5
+        if act.generalised:
+            tau_max = ca.DM(np.asarray(act.tau_max, float))
+            tau_applied = ca.if_else(command, ca.fmin(ca.fmax(out, -tau_max), tau_max), Zs["a"])
+            a_next = tau_applied
+            u_thr = rpm = ca.DM.nan(n, 1)
+        else:
+            a_next, tau_applied, u_thr, rpm = afn(Zs["a"], out, ca.DM(act.chain.failed_mask), Us["command"])
+        tau_cmd = ca.if_else(command, out, Zs["tau_cmd"])
+        # 4. the plant over the period (the tether coupled at every substep, as the Python engine does)
+        vc_next = Us["vc_next"]
+        if tether is None:
+            x_next = pfn(x, tau_applied, th_true, vc_next, ca.DM.zeros(6), m_inv)
+        else:
+            clock, x_next, ext = Zs["clock"], x, Zs["tau_load"]
+            for _ in range(plant.n_sub):
+                clock, ext, _ = tether.function(clock, x_next[0:6], plant.plant_dt)
+                x_next = plant._fn1(x_next, tau_applied, th_true, vc_next, ext, m_inv)
+        zero = ca.DM.zeros(1)
+        R = _Layout()
+        row_parts = []
+        for name, expr in (("x", x), ("eta_d", eta_d), ("nu_d", nu_d), ("tau", tau_applied), ("u", u_thr),
+                           ("rpm", rpm), ("theta", Zs["th"]), ("waypoint", ref[24]), ("tau_cmd", tau_cmd),
+                           ("vc", Zs["vc"][0:2]), ("tau_ext", Zs["tau_log"][0:3] if tether is not None else ca.DM.zeros(3)),
+                           ("mode", zero), ("done", ref[27]), ("finished", zero), ("g_next", g_next),
+                           ("th_next", th_next), ("x_next_finite", _all_finite(x_next))):
+            R.add(name, expr.numel())
+            row_parts.append(expr)
+        self.R = R
+        z_next = [x_next, g_next, th_next, a_next, tau_cmd, vc_next]
+        if measured:
+            z_next.append(ca.vertcat(y_next, seen_next))
+        if tether is not None:
+            z_next += [clock, ext, ext]
+        return ca.Function("mission_step", [z, u, th_true, m_inv, *mc], [ca.vertcat(*z_next), ca.vertcat(*row_parts)],
+                           ["z", "u", "theta_true", "plant_mass_inverse", "gains", "gamma", "dead_zone", "sigma",
+                            "theta_0", "theta_min", "theta_max", "dt"], ["z_next", "row"])
 
 
 def _all_finite(v):

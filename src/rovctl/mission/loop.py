@@ -15,7 +15,48 @@ from ..vessel.plant import ThrusterChain
 from ..vessel.model import wrap_angle
 
 
-__all__ = ["Actuation", "BottomFollowing", "Navigation", "Recorder", "Sensors", "controller_theta"]
+__all__ = ["Actuation", "BottomFollowing", "Navigation", "Recorder", "Sensors", "controller_theta",
+           "measurement_function"]
+
+
+def measurement_function(mask, std, outlier_size: float, name: str = "measurement"):
+    """The navigation sensors' measurement law as one step Function (state first).
+
+    ``measurement(y[12], seen, x[12], fresh, noise[12], outlier, direction[2]) -> (y_next[12], seen_next,
+    x_measured[12])``:
+
+    * ``y`` — the held measurement (NaN for a state never measured), ``seen`` 0/1 — whether any
+      measurement has arrived yet (the Function's state, with ``y``);
+    * ``x`` — the true state; ``fresh`` 0/1 — a measurement arrives at this sample (a sensor instant
+      outside a drop-out, :meth:`Sensors.draw`); ``noise`` — its 12 standard normal draws, scaled by the
+      per-state σ (``std``); ``outlier`` 0/1 and ``direction`` (2 normals) — a position outlier of size
+      ``outlier_size`` m in that horizontal direction;
+    * ``y_next`` = ``y`` unless fresh, else x + σ·n (+ the outlier on x, y; ψ wrapped) on the measured
+      states (``mask``) and NaN on the others;
+    * ``x_measured`` — what a controller on the measurements sees: ``y_next`` with every state not
+      measured (or not yet) 0 (thesis §5.2: unmeasured states are simply not there).
+
+    :class:`Sensors` calls it at each fresh sample (the Python engine); the compiled engine composes it
+    into its period step with ``fresh`` and the draws as a sample's inputs.
+    """
+    import casadi as ca
+
+    mask = np.asarray(mask, bool)
+    y, x, noise = ca.SX.sym("y", 12), ca.SX.sym("x", 12), ca.SX.sym("noise", 12)
+    seen, fresh, outlier, d = ca.SX.sym("seen"), ca.SX.sym("fresh"), ca.SX.sym("outlier"), ca.SX.sym("direction", 2)
+    meas = [x[i] + float(np.asarray(std, float)[i]) * noise[i] for i in range(12)]
+    offset = float(outlier_size) * d / ca.fmax(ca.norm_2(d), 1e-12)
+    for i in (0, 1):
+        meas[i] = ca.if_else(outlier > 0.5, meas[i] + offset[i], meas[i])
+    meas[5] = wrap_angle(meas[5])
+    is_fresh = fresh > 0.5
+    y_next = ca.vertcat(*[ca.if_else(is_fresh, meas[i] if mask[i] else np.nan, y[i]) for i in range(12)])
+    seen_next = ca.fmax(seen, fresh)
+    x_measured = ca.vertcat(*[ca.if_else(seen_next > 0.5, y_next[i], 0.0) if mask[i] else ca.SX(0.0)
+                              for i in range(12)])
+    return ca.Function(name, [y, seen, x, fresh, noise, outlier, d], [y_next, seen_next, x_measured],
+                       ["y", "seen", "x", "fresh", "noise", "outlier", "direction"],
+                       ["y_next", "seen_next", "x_measured"])
 
 
 class Sensors:
@@ -23,7 +64,14 @@ class Sensors:
 
     ``step(t, x) -> (y, fresh)``: ``y`` (12,) holds the latest value of each measured state
     (frozen through a drop-out, NaN for states never measured); ``fresh`` (12,) bool marks the
-    entries that arrived at this step (for an observer update).
+    entries that arrived at this step (for an observer update); :attr:`x_measured` is ``y`` with the
+    states not measured 0 (what a controller on the measurements sees).
+
+    Two parts: the random process (:meth:`draw`: sensor instants, drop-outs, the noise and outlier
+    draws from the seeded stream — none of it depends on the vehicle) and the measurement law
+    (:attr:`function`, :func:`measurement_function`), which :meth:`step` calls at each fresh sample.
+    The compiled engine draws the same process sample by sample (:meth:`draws`) and composes the
+    same Function.
     """
 
     def __init__(self, config, rng, controller_dt: float):
@@ -33,31 +81,80 @@ class Sensors:
         self.mask = config.measured_mask()
         self.std = config.std_vector()
         self.y = np.full(12, np.nan)
+        self.seen = 0.0
+        self.x_measured = np.zeros(12)
         self.next_t = 0.0
         self.dropout_until = -1.0
         self.n_dropouts = 0
         self.n_outliers = 0
+        self._call = None
+
+    def _bound(self):
+        if self._call is None:  # the Function bound to numpy buffers: a few µs a call, no DM round trip
+            from ..guidance.stepping import _Bound
+
+            self._call = _Bound(measurement_function(self.mask, self.std, self.cfg.outlier_size))
+        return self._call
+
+    @property
+    def function(self):
+        """The measurement law, :func:`measurement_function` of this configuration (built once)."""
+        return self._bound().f
+
+    @property
+    def state(self) -> np.ndarray:
+        """The Function's state: (y (12,), seen)."""
+        return np.concatenate([self.y, [self.seen]])
+
+    def draw(self, t: float):
+        """The random process at time ``t``: ``(event, noise, outlier, direction)``.
+
+        ``event`` is 0 (no measurement: between sensor instants or in a drop-out), 1 (a measurement
+        arrives: ``noise`` (12,) standard normals, ``outlier`` 0/1 and its ``direction`` (2,)) or 2 (a
+        drop-out starts now). Consumes the stream exactly as the sensors do, in time order.
+        """
+        if t + 1e-9 < self.next_t:
+            return 0, None, 0.0, None
+        self.next_t += self.dt
+        c = self.cfg
+        if t < self.dropout_until:
+            return 0, None, 0.0, None
+        if c.dropout_rate > 0 and self.rng.random() < 1.0 - np.exp(-c.dropout_rate * self.dt):
+            self.dropout_until = t + self.rng.uniform(*c.dropout_duration)
+            self.n_dropouts += 1
+            return 2, None, 0.0, None
+        noise = self.rng.standard_normal(12)
+        outlier, d = 0.0, np.zeros(2)
+        if c.outlier_probability > 0 and self.rng.random() < c.outlier_probability:
+            outlier, d = 1.0, self.rng.standard_normal(2)
+            self.n_outliers += 1
+        return 1, noise, outlier, d
+
+    def draws(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`draw` at each time of ``t`` (m,), in order: ``fresh`` (m,) 0/1, ``noise`` (12, m),
+        ``outlier`` (m,), ``direction`` (2, m) and ``dropout`` (m,) 0/1 (a drop-out starts there)."""
+        m = len(t)
+        fresh, outlier, dropout = np.zeros(m), np.zeros(m), np.zeros(m)
+        noise, d = np.zeros((12, m)), np.zeros((2, m))
+        for j, tj in enumerate(np.asarray(t, float).tolist()):
+            event, n, o, dj = self.draw(tj)
+            if event == 1:
+                fresh[j], noise[:, j], outlier[j], d[:, j] = 1.0, n, o, dj
+            elif event == 2:
+                dropout[j] = 1.0
+        return fresh, noise, outlier, d, dropout
 
     def step(self, t: float, x):
         """Measurements at time ``t`` of the true state ``x``: ``(y, fresh)``, see the class docstring."""
         fresh = np.zeros(12, dtype=bool)
-        if t + 1e-9 < self.next_t:
+        event, noise, outlier, d = self.draw(t)
+        if event != 1:
             return self.y, fresh
-        self.next_t += self.dt
-        c = self.cfg
-        if t < self.dropout_until:
-            return self.y, fresh
-        if c.dropout_rate > 0 and self.rng.random() < 1.0 - np.exp(-c.dropout_rate * self.dt):
-            self.dropout_until = t + self.rng.uniform(*c.dropout_duration)
-            self.n_dropouts += 1
-            return self.y, fresh
-        meas = np.asarray(x, float) + self.std * self.rng.standard_normal(12)
-        if c.outlier_probability > 0 and self.rng.random() < c.outlier_probability:
-            d = self.rng.standard_normal(2)
-            meas[0:2] += c.outlier_size * d / max(np.linalg.norm(d), 1e-12)
-            self.n_outliers += 1
-        meas[5] = wrap_angle(meas[5])
-        self.y = np.where(self.mask, meas, np.nan)
+        b = self._bound()
+        for buf, v in zip(b.ins, (self.y, self.seen, x, 1.0, noise, outlier, d)):
+            buf[:] = v
+        y, seen, xm = b()
+        self.y, self.seen, self.x_measured = y.copy(), float(seen[0]), xm.copy()
         fresh[:] = self.mask
         return self.y, fresh
 
@@ -92,7 +189,7 @@ class Navigation:
         if self.source == "true":
             return x_true
         if self.source == "measured":
-            return np.nan_to_num(y, nan=0.0)  # thesis §5.2: unmeasured states are simply not there
+            return self.sensors.x_measured.copy()  # thesis §5.2: unmeasured states are simply not there
         return self.observer.step(dt, tau_applied, np.where(fresh, y, np.nan))
 
 

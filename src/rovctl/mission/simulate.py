@@ -161,8 +161,8 @@ def run(scenario: Scenario, progress: bool = False, native: bool = True, engine:
         Use compiled code for the plant and the controller (the CasADi VM otherwise).
     engine : {"auto", "python", "compiled"}
         ``"compiled"`` fuses guidance, MRAC and plant into one compiled CasADi loop
-        (:mod:`rovctl.mission.compiled`: the thesis-simulation and survey families; a survey flown by the NMPC
-        calls its solver from Python between compiled calls); ``"auto"`` uses it where it applies,
+        (:mod:`rovctl.mission.compiled`: the thesis-simulation, mission and survey families; a survey flown by
+        the NMPC calls its solver from Python between compiled calls); ``"auto"`` uses it where it applies,
         ``"python"`` steps the runtime objects one by one.
     warn : callable, optional
         Called with each one-line warning of :func:`preflight` before the run starts.
@@ -184,7 +184,7 @@ def run(scenario: Scenario, progress: bool = False, native: bool = True, engine:
 
         name, why = family(scenario)
         if name is not None:
-            runner = {"thesis": _run_compiled, "survey": _run_compiled_survey,
+            runner = {"thesis": _run_compiled, "mission": _run_compiled_mission, "survey": _run_compiled_survey,
                       "survey_nmpc": _run_compiled_thrust_survey}[name]
             return _apart_from_compile(runner(scenario, progress), compile_seconds(thread=True) - built)
         if engine == "compiled":
@@ -533,6 +533,87 @@ def _run_compiled_thrust_survey(s: Scenario, progress: bool) -> RunResult:
                           solver_failures, fill)
 
 
+def _run_compiled_mission(s: Scenario, progress: bool) -> RunResult:
+    """A mission-family scenario on the compiled engine (:class:`rovctl.mission.compiled.MissionLoop`): the
+    Python engine's objects, their Functions composed, the draws made chunk by chunk (:func:`_mission_inputs`)."""
+    from .compiled import MissionLoop, RowLog
+
+    wall0 = time.perf_counter()
+    L = _assemble(s, native=False)
+    dt = L.dt
+    loop = MissionLoop(L)
+    n_max = int(np.floor(s.duration / dt + 1e-9)) + 1
+    faults = _FailureSchedule(L)  # no failures in this family: the saturated column's mask
+    U, R = loop.U, loop.R
+    n_chunk = loop.chunk
+    rowlog, n, stop, done_at, dropouts = RowLog(R.size, n_chunk, n_max), 0, n_max, None, []
+    settle = s.settle_time if s.stop_when_done else None
+    loop0 = time.perf_counter()
+    with mission_progress(s, L.guidance, progress) as shown:  # over the planned mission, not the duration bound
+        while n < stop:
+            u, dropped = _mission_inputs(L, U, n, n_chunk)
+            rows = loop.run_chunk(u, rowlog.next())
+            # the Python engine's stops, in its order: mission done + settle, divergence
+            stop, done_at = _first_stop(rows, R, n, stop, done_at, dt, settle)
+            dropouts.append(int(np.count_nonzero(dropped[:max(0, min(n_chunk, stop - n))])))
+            n += n_chunk
+            shown(min(n, stop) * dt)
+    rows = rowlog.rows(stop)
+    loop_time = time.perf_counter() - loop0
+    nrow = rows.shape[0]
+    theta_names = L.ctrl_model.theta_names
+    if L.guidance.state.size:  # the guidance ends where the Python engine leaves it
+        L.guidance.state = rows[-1, R["g_next"]].copy()
+    cols, thr = _columns(s, theta_names, observer=False)
+    ci = {c: i for i, c in enumerate(cols)}
+    log = np.full((nrow, len(cols)), np.nan)
+    log[:, 0] = np.arange(nrow) * dt
+    nt = len(thr)
+    for col, seg, width in (("x", "x", 12), ("x_d", "eta_d", 6), ("u_d", "nu_d", 6), ("tau_X", "tau", 6),
+                            (f"u_{thr[0]}", "u", nt), (f"rpm_{thr[0]}", "rpm", nt),
+                            (f"theta_hat_{theta_names[0]}", "theta", len(theta_names)), ("waypoint", "waypoint", 1),
+                            ("tau_cmd_X", "tau_cmd", 6), ("current_n", "vc", 2), ("tau_ext_X", "tau_ext", 3),
+                            ("mode", "mode", 1)):
+        log[:, ci[col]:ci[col] + width] = rows[:, R[seg]]
+    log[:, ci["solver_failed"]] = 0.0  # the MRAC never fails; solve_time_s (wall clock) is not kept
+    log[:, ci["saturated"]] = saturation_from_log(log, cols, s, faults.block(0, nrow)[0])
+    wall = time.perf_counter() - wall0
+    metrics = compute_metrics(log, cols, *_waypoint_counts(L.guidance), wall, None)
+    metrics.update({"engine": "compiled", "loop_time_s": loop_time, "solver_failures": 0,
+                    "sensor_dropouts": int(sum(dropouts)), "diverged": bool(rows[-1, R["x_next_finite"]][0] < 0.5)})
+    _supervision_metrics(metrics, log, cols, L.supervisor, s, dt)
+    return RunResult(scenario=s, columns=cols, data=log, metrics=metrics, theta_hat=rows[-1, R["th_next"]].copy(),
+                     theta_names=tuple(theta_names),
+                     extra={"coverage": None, "seabed": None, "lines": None, "theta_true": L.theta_true,
+                            "guidance": L.guidance, "events": list(L.supervisor.events)})
+
+
+def _mission_inputs(L: "_Loop", U, n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The mission loop's inputs (layout ``U``) of samples n … n + m − 1, (U.size, m), and which of them start a
+    sensor drop-out (m,): the sensors' process, the current's samples and the load cell's noise drawn by their
+    objects in the Python engine's order (the sensors every sample, the load cell at each thrust instant)."""
+    dt = L.dt
+    k = np.arange(n, n + m)
+    t = k * dt
+    u = np.zeros((U.size, m))
+    u[U["t"]] = t
+    command = k % L.thrust_every == 0
+    u[U["command"]] = command
+    if L.current is not None:  # v_c(t + dt) of each sample, stepped by the current itself
+        u[U["vc_next"]] = L.current.steps(dt, m)
+    dropped = np.zeros(m)
+    sensors = L.sensors
+    if "fresh" in U or sensors.cfg.dropout_rate > 0:  # on the true state only the drop-out count is read
+        fresh, noise, outlier, direction, dropped = sensors.draws(t)
+        if "fresh" in U:
+            u[U["fresh"]], u[U["noise"]], u[U["outlier"]], u[U["direction"]] = fresh, noise, outlier, direction
+    if "ff_noise" in U:
+        ff = L.feed_forward
+        for j in np.flatnonzero(command).tolist():
+            u[U["ff_noise"], j] = ff.draw()
+    return u, dropped
+
+
 def _survey_inputs(L: "_Loop", U, faults: "_FailureSchedule", n: int, m: int, n_max: int) -> np.ndarray:
     """The survey loop's inputs (layout ``U``) of samples n … n + m − 1, (U.size, m): the sonar's draws by ping
     and the current's samples drawn by their objects in the Python engine's order, the faults' schedule,
@@ -749,7 +830,7 @@ def _assemble(s: Scenario, native: bool) -> _Loop:
     elif s.tether_force is not None:
         from ..world.tether_force import AppliedTetherForce
 
-        # an applied pull at the attachment point, coupled every plant substep as MoorDyn is (Python engine)
+        # an applied pull at the attachment point, coupled every plant substep as MoorDyn is (both engines)
         tether = AppliedTetherForce(s.tether_force, s.eta0)
     feed_forward = None
     if s.feed_forward == "tether":

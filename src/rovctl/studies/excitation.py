@@ -14,7 +14,6 @@ in over ``ramp_time`` (a raised cosine) so the manoeuvre starts at rest.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -23,7 +22,8 @@ import numpy as np
 from ..config import REQUIRED, Schema, integer, number, vector
 from ..guidance import Reference
 
-__all__ = ["EXCITATION", "ExcitationConfig", "ExcitationReference", "multisine_function"]
+__all__ = ["EXCITATION", "ExcitationConfig", "ExcitationReference", "multisine_function",
+           "excitation_reference_function"]
 
 
 @dataclass(frozen=True)
@@ -91,6 +91,53 @@ def multisine_function(n_freq: int) -> ca.Function:
                        ["t", "A", "phi", "omega", "eta0", "ramp"], ["eta_d", "eta_dot_d", "eta_ddot_d"])
 
 
+def excitation_reference_function(amplitude, phase, omega, eta0, ramp_time: float, J_inverse,
+                                  name: str = "excitation_reference") -> ca.Function:
+    """The manoeuvre's reference at time t as one step Function, its constants baked in.
+
+    ``excitation_reference(t) -> ref[28]`` laid out as :data:`rovctl.guidance.reference.REFERENCE_NAMES`:
+    η_d, η̇_d, η̈_d from :func:`multisine_function` (amplitudes ``amplitude`` (6, nf), phases ``phase``
+    (6, nf), ``omega`` (nf,) rad/s about ``eta0`` with the ``ramp_time`` fade-in), ν_d = J(Θ_d)⁻¹η̇_d with
+    the kinematics ``J_inverse`` (Θ ↦ J(Θ)⁻¹, a Function), waypoint 0, not on a line, never done.
+    :class:`ExcitationReference` calls it (the Python engine); the compiled engine composes it with the
+    sample's time as an input.
+    """
+    t = ca.SX.sym("t")
+    omega = np.asarray(omega, float).reshape(-1)
+    eta_d, eta_dot_d, eta_ddot_d = multisine_function(omega.size)(
+        t, ca.DM(np.asarray(amplitude, float)), ca.DM(np.asarray(phase, float)), ca.DM(omega),
+        ca.DM(np.asarray(eta0, float)), float(ramp_time))
+    nu_d = ca.mtimes(J_inverse(eta_d[3:6]), eta_dot_d)  # ν_d = J(Θ_d)⁻¹ η̇_d
+    ref = ca.vertcat(eta_d, eta_dot_d, eta_ddot_d, nu_d, 0.0, 0.0, 0.0, 0.0)
+    return ca.Function(name, [t], [ref], ["t"], ["ref"])
+
+
+class _NumericKinematics(ca.Callback):
+    """A numeric Θ ↦ J(Θ)⁻¹ (any callable returning a 6 × 6 array) as a Function for
+    :func:`excitation_reference_function` (evaluated in Python; the engines pass the model's own
+    ``VesselModel.J_inverse``, which compiles)."""
+
+    def __init__(self, J_inverse):
+        ca.Callback.__init__(self)
+        self._J = J_inverse
+        self.construct("J_inverse_numeric", {})
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(3, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(6, 6)
+
+    def eval(self, args):
+        return [ca.DM(np.asarray(self._J(np.array(args[0]).ravel()), float))]
+
+
 class ExcitationReference:
     """A multi-sine reference about the initial pose: ``step(t, dt, eta, nu, z_ref=None) -> Reference``.
 
@@ -99,28 +146,40 @@ class ExcitationReference:
     config : ExcitationConfig
     eta0 : array_like, shape (6,)
         The pose the manoeuvre is centred on.
-    J_inverse : callable
-        Θ ↦ J(Θ)⁻¹ (6 × 6), the model's kinematics (``VesselModel.J_inverse``), for ν_d.
+    J_inverse : casadi.Function or callable
+        Θ ↦ J(Θ)⁻¹ (6 × 6), the model's kinematics (``VesselModel.J_inverse``), for ν_d; a plain
+        callable is evaluated numerically (and cannot be composed into compiled code).
+
+    Attributes
+    ----------
+    function : casadi.Function
+        The law, :func:`excitation_reference_function` of this manoeuvre: what :meth:`step` calls.
     """
 
     waypoints = np.zeros((0, 3))
     waypoints_reached = 0
+    state = np.zeros(0)  # no state: the reference is a function of time
 
     def __init__(self, config: ExcitationConfig, eta0, J_inverse):
         self.config = config
-        self._J_inverse = J_inverse
+        self._J_inverse = J_inverse if isinstance(J_inverse, ca.Function) else _NumericKinematics(J_inverse)
         self.eta0 = np.asarray(eta0, float).copy()
         rng = np.random.default_rng(config.seed)
         nf = config.frequencies.size
         self._w = 2 * np.pi * config.frequencies  # rad/s, (nf,)
         self._phase = rng.uniform(0, 2 * np.pi, size=(6, nf))
         self._amp = (config.amplitude / nf)[:, None] * np.ones((6, nf))
-        self._fn = multisine_function(nf)
+        self.function = excitation_reference_function(self._amp, self._phase, self._w, self.eta0, config.ramp_time,
+                                                      self._J_inverse)
+        self._call = None
 
     def step(self, t: float, dt: float, eta, nu=None, z_ref=None) -> Reference:
-        """The multi-sine reference at ``t`` (:func:`multisine_function`; ν_d = J⁻¹η̇_d)."""
-        c = self.config
-        out = self._fn(t, self._amp, self._phase, self._w, self.eta0, c.ramp_time)
-        eta_d, eta_dot_d, eta_ddot_d = (np.array(v).ravel() for v in out)
-        nu_d = np.asarray(self._J_inverse(eta_d[3:6])) @ eta_dot_d  # ν_d = J(Θ_d)⁻¹ η̇_d
-        return Reference(eta_d, eta_dot_d, eta_ddot_d, nu_d, 0, False, math.nan, False)
+        """The multi-sine reference at ``t`` (:attr:`function`: :func:`multisine_function`, ν_d = J⁻¹η̇_d)."""
+        from ..guidance.reference import reference_from_vector
+
+        if self._call is None:  # bound to numpy buffers: no DM round trip per sample
+            from ..guidance.stepping import _Bound
+
+            self._call = _Bound(self.function)
+        self._call.ins[0][0] = t
+        return reference_from_vector(self._call()[0])

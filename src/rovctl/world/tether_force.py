@@ -17,11 +17,14 @@ equations of motion is (Fossen 2011 eq. 3.7 for a force at a point; the MoorDyn 
 The law is one named Function, :func:`tether_force_step_function`, with its state (the elapsed time) in
 first and out first; :class:`AppliedTetherForce` is its runtime object. It offers the MoorDyn tether's
 verb, ``step(dt, eta, nu) -> tau_ext`` every plant substep, so the Python engine couples it to the
-plant exactly as it couples MoorDyn (the wrench is re-evaluated at the attitude of every substep).
+plant exactly as it couples MoorDyn (the wrench is re-evaluated at the attitude of every substep); the
+compiled engine composes the same Function with the plant's substep, substep by substep
+(:class:`rovctl.mission.compiled.MissionLoop`).
 
 The **load cell** (:class:`TetherFeedForward`) measures the body-frame force at the attachment point,
 f̃ = f_b + n with n ~ N(0, σ² I₃) drawn from the scenario's seed, and the controller adds
-τ_ff = −[f̃; r_att × f̃] to its command (:func:`feed_forward_function`): what an ROV with a tension
+τ_ff = −[f̃; r_att × f̃] to its command (:func:`feed_forward_function`; reading and feed-forward are one
+Function, :func:`load_cell_function`, with the draws an input): what an ROV with a tension
 sensor in its tether termination can do. It works for either tether (this applied force or MoorDyn).
 """
 
@@ -38,7 +41,8 @@ from ..errors import InputError
 from ..vessel.model import rotation_matrix
 
 __all__ = ["TETHER_FORCE", "TETHER_FORCE_STATE", "TetherForceConfig", "AppliedTetherForce", "TetherFeedForward",
-           "tether_force_step_function", "feed_forward_function", "load_cell_rng", "MAX_TETHER_FORCE"]
+           "tether_force_step_function", "feed_forward_function", "load_cell_function", "load_cell_rng",
+           "MAX_TETHER_FORCE"]
 
 #: state of :func:`tether_force_step_function`: the time since the start of the run, s
 TETHER_FORCE_STATE = ("clock",)
@@ -64,7 +68,7 @@ TETHER_FORCE = Schema("tether_force", {
     "onset": number(0.0, "time the pull starts", unit="s", ge=0.0),
     "ramp_time": number(0.0, "rise time from 0 to the full pull (0: a step at onset)", unit="s", ge=0.0),
     "attachment": vector(3, REQUIRED, "tether attachment point on the ROV, body frame", unit="m", convert=_ro),
-}, doc="an applied tether force at the attachment point (Python engine)")
+}, doc="an applied tether force at the attachment point, coupled at every plant substep")
 """The ``[tether_force]`` table of a scenario, declared once."""
 
 
@@ -205,6 +209,20 @@ def feed_forward_function(attachment, name: str = "tether_feed_forward") -> ca.F
     return ca.Function(name, [f], [tau], ["f_measured"], ["tau_ff"])
 
 
+def load_cell_function(attachment, noise_std: float, name: str = "load_cell_feed_forward") -> ca.Function:
+    """The load cell and its feed-forward as one Function:
+    ``load_cell_feed_forward(tau_ext[6], noise[3]) -> (f_measured[3] N, tau_ff[6])``.
+
+    f̃ = f_b + σ n (f_b = ``tau_ext[:3]``, the tether's body-frame force; ``noise`` n the three standard
+    normal draws of this reading, σ = ``noise_std``; with σ = 0 the reading is f_b), then τ_ff of
+    :func:`feed_forward_function`. :class:`TetherFeedForward` calls it; the compiled engine composes it.
+    """
+    tau_ext, n = ca.SX.sym("tau_ext", 6), ca.SX.sym("noise", 3)
+    f = tau_ext[0:3] + float(noise_std) * n if noise_std > 0.0 else tau_ext[0:3]
+    tau_ff = feed_forward_function(attachment)(f)
+    return ca.Function(name, [tau_ext, n], [f, tau_ff], ["tau_ext", "noise"], ["f_measured", "tau_ff"])
+
+
 def load_cell_rng(seed: int) -> np.random.Generator:
     """The load cell's seeded stream: child 5 of the scenario's ``SeedSequence(seed)`` (the run's other
     streams are children 0–4, ``mission.simulate._rngs``), so adding it changes no other draw."""
@@ -215,7 +233,8 @@ class TetherFeedForward:
     """A load cell at the tether attachment point and the feed-forward of what it measures.
 
     Each :meth:`command` reads the tether's body-frame force f_b (``tether.tau_ext[:3]``), adds noise
-    n ~ N(0, σ² I₃) from its seeded stream, and adds τ_ff = −[f̃; r_att × f̃] to the controller's output:
+    n ~ N(0, σ² I₃) from its seeded stream (:meth:`draw`; the law is :attr:`load_cell`,
+    :func:`load_cell_function`), and adds τ_ff = −[f̃; r_att × f̃] to the controller's output:
     to τ for a τ controller (MRAC, PID), or T_W⁺τ_ff to the thruster forces of a thrust controller (NMPC;
     T_W⁺ the pseudo-inverse over the working thrusters).
 
@@ -234,14 +253,20 @@ class TetherFeedForward:
         self.noise_std = float(noise_std)
         self.rng = rng
         self.function = feed_forward_function(self.attachment)
+        self.load_cell = load_cell_function(self.attachment, self.noise_std)
         self.tau_ff = np.zeros(6)
 
+    def draw(self) -> np.ndarray:
+        """The next reading's noise draws (3,), standard normal (zeros, nothing drawn, when σ = 0)."""
+        return self.rng.standard_normal(3) if self.noise_std > 0.0 else np.zeros(3)
+
+    def _read(self, tau_ext) -> tuple[np.ndarray, np.ndarray]:
+        f, tau_ff = self.load_cell(np.asarray(tau_ext, float), self.draw())
+        return np.array(f).ravel(), np.array(tau_ff).ravel()
+
     def measure(self, tau_ext) -> np.ndarray:
-        """The load cell's reading f̃ (3,), N, of the tether wrench ``tau_ext`` (6,)."""
-        f = np.asarray(tau_ext, float)[:3]
-        if self.noise_std > 0.0:
-            f = f + self.noise_std * self.rng.standard_normal(3)
-        return f
+        """The load cell's reading f̃ (3,), N, of the tether wrench ``tau_ext`` (6,) (:attr:`load_cell`)."""
+        return self._read(tau_ext)[0]
 
     def command(self, out, tau_ext, outputs: str, T=None, failed=None) -> np.ndarray:
         """The controller's output ``out`` with the feed-forward of the measured pull added.
@@ -258,7 +283,7 @@ class TetherFeedForward:
         failed : ndarray of bool, shape (n,), optional
             Failed thrusters (thrust controllers).
         """
-        self.tau_ff = np.array(self.function(self.measure(tau_ext))).ravel()
+        self.tau_ff = self._read(tau_ext)[1]
         if outputs == "tau":
             return np.asarray(out, float) + self.tau_ff
         Tw = np.array(T, float).copy()
