@@ -228,3 +228,23 @@ def test_gauss_markov_stationary_variance_is_sigma_squared():
     assert np.var(x_b) == pytest.approx(sigma_b**2, rel=0.06)
     # and the lag-1 autocorrelation is φ = e^{−dt/T} (same 4-standard-error reasoning, ±0.01)
     assert np.corrcoef(x_v[:-1], x_v[1:])[0, 1] == pytest.approx(math.exp(-0.1), abs=0.01)
+
+
+def test_generalised_actuation_is_numpy_s_clip_nan_included():
+    """The one generalised-actuation law (both engines) is ``np.clip(τ, −τ_max, τ_max)`` per DOF — the
+    independent reference — for values inside, beyond and on the bounds, ±∞, −0.0 and NaN: a NaN command
+    stays NaN (the run diverges and says so) instead of becoming −τ_max as ``fmin``/``fmax`` would make it."""
+    from rovctl.mission.loop import generalised_actuation_function
+
+    f = generalised_actuation_function()
+    tau_max = np.array([100.0, 80.0, 60.0, 5.0, 4.0, 30.0])
+    rng = np.random.default_rng(2)
+    cases = [rng.uniform(-200.0, 200.0, 6) for _ in range(50)]
+    cases += [tau_max, -tau_max, np.array([np.inf, -np.inf, -0.0, 0.0, np.nan, 1.0]),
+              np.full(6, np.nan)]
+    for tau in cases:
+        got = np.array(f(tau, tau_max)).ravel()
+        want = np.clip(tau, -tau_max, tau_max)
+        np.testing.assert_array_equal(got, want)
+        num = ~np.isnan(want)  # (a NaN's sign bit means nothing: the log writes "nan")
+        np.testing.assert_array_equal(np.signbit(got[num]), np.signbit(want[num]))  # −0.0 stays −0.0

@@ -29,6 +29,7 @@ import numpy as np
 from ..io import write_text
 from ..control.mrac import MRAC
 from ..guidance.reference import REFERENCE_NAMES
+from .loop import generalised_actuation_function
 from .supervisor import CONDITIONS
 
 __all__ = ["family", "eligible", "SURVEY_VALUE_FIELDS", "warm_key", "ChunkedLoop", "RowLog", "thesis_step_function",
@@ -122,7 +123,7 @@ def thesis_step_function(guidance_fn: ca.Function, mrac_fn: ca.Function, plant_f
     g_next, ref = guidance_fn(g, x[0:6], x[6:12], 0, 0)
     eta_d, eta_dot_d, eta_ddot_d, nu_d = ref[0:6], ref[6:12], ref[12:18], ref[18:24]
     tau, th_next, _, _ = mrac_fn(x, eta_d, eta_dot_d, eta_ddot_d, nu_d, th, 0, *consts)
-    tau_applied = ca.fmin(ca.fmax(tau, -tau_max), tau_max)
+    tau_applied = generalised_actuation_function()(tau, tau_max)
     x_next = plant_fn(x, tau_applied, th_true, ca.DM.zeros(3), ca.DM.zeros(6), m_inv)
     row = ca.vertcat(x, eta_d, nu_d, tau_applied, th, ref[24], tau, ref[27], g_next[waypoint_reached])
     names = ["z", "u", "theta_true", "plant_mass_inverse", "gains", "gamma", "dead_zone", "sigma", "theta_0", "theta_min", "theta_max",
@@ -680,7 +681,7 @@ class MissionLoop(SurveyLoop):
         command = Us["command"] > 0.5
         if act.generalised:
             tau_max = ca.DM(np.asarray(act.tau_max, float))
-            tau_applied = ca.if_else(command, ca.fmin(ca.fmax(out, -tau_max), tau_max), Zs["a"])
+            tau_applied = ca.if_else(command, generalised_actuation_function()(out, tau_max), Zs["a"])
             a_next = tau_applied
             u_thr = rpm = ca.DM.nan(n, 1)
         else:

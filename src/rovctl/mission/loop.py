@@ -16,7 +16,31 @@ from ..vessel.model import wrap_angle
 
 
 __all__ = ["Actuation", "BottomFollowing", "Navigation", "Recorder", "Sensors", "controller_theta",
-           "measurement_function"]
+           "generalised_actuation_function", "measurement_function"]
+
+
+_GENERALISED: list = []
+
+
+def generalised_actuation_function():
+    """Generalised actuation as one Function: ``generalised_actuation(tau_cmd[6], tau_max[6]) -> tau`` with each
+    DOF of the commanded τ clipped to ±τ_max (the plant receives τ itself, no thrusters).
+
+    NaN passes through, as numpy's ``clip`` lets it: a controller that put out NaN is a diverged run (its
+    state goes NaN and the run says so), not one saturated at −τ_max, which ``fmin``/``fmax`` would make of
+    it. :meth:`Actuation.command` calls it on the Python engine; the compiled engine composes it.
+    """
+    if not _GENERALISED:
+        import casadi as ca
+
+        tau, tau_max = ca.SX.sym("tau_cmd", 6), ca.SX.sym("tau_max", 6)
+        clipped = ca.fmin(ca.fmax(tau, -tau_max), tau_max)  # right for every τ but NaN (−0.0 and ±∞ included)
+        # NaN where τ is NaN (τ ≥ −∞ is false only for NaN; SX would fold τ == τ to true). SX's if_else is a sum
+        # of two masked terms, which turns −0.0 into +0.0: copysign gives the clipped value's sign back
+        clipped = ca.copysign(ca.if_else(tau >= -ca.inf, clipped, tau), clipped)
+        _GENERALISED.append(ca.Function("generalised_actuation", [tau, tau_max], [clipped], ["tau_cmd", "tau_max"],
+                                        ["tau"]))
+    return _GENERALISED[0]
 
 
 def measurement_function(mask, std, outlier_size: float, name: str = "measurement"):
@@ -345,6 +369,7 @@ class Actuation:
         self.allocator, self.chain, self.outputs = allocator, chain, outputs
         self.generalised = s.plant.actuation == "generalised"
         self.tau_max = s.plant.tau_max
+        self._clip = None  # generalised_actuation_function bound to buffers, on first use
         self.u_cmd = np.zeros(len(chain.names))
         self.tau_cmd = np.zeros(6)
         self.u_min, self.u_max = force_bounds(s.params)
@@ -369,7 +394,13 @@ class Actuation:
         """A new controller output (τ to allocate, or thruster forces), held until the next one."""
         if self.generalised:
             self.tau_cmd = out
-            self.chain.command_tau(np.clip(out, -self.tau_max, self.tau_max))
+            if self._clip is None:
+                from ..guidance.stepping import _Bound
+
+                self._clip = _Bound(generalised_actuation_function())
+                self._clip.ins[1][:] = self.tau_max
+            self._clip.ins[0][:] = out
+            self.chain.command_tau(self._clip()[0])
             return
         if self.outputs == "tau":
             self.tau_cmd = out
@@ -402,7 +433,7 @@ class Actuation:
         import casadi as ca
 
         if self.generalised:
-            raise NotImplementedError("generalised actuation is τ clipped to ±tau_max: no thruster Function")
+            raise NotImplementedError("generalised actuation is generalised_actuation_function: no thruster Function")
         n = len(self.chain.names)
         thr = self.chain.step_function(dt)
         state = ca.MX.sym("state", 2 * n)
