@@ -388,3 +388,19 @@ def test_rotations_from_several_threads_at_once_are_each_thread_s_own():
         together = list(ex.map(lambda p: rotations(p).copy(), poses * 4))
     for i, R in enumerate(together):
         np.testing.assert_array_equal(R, alone[i % 8])
+
+
+def test_point_force_wrench_is_the_force_and_its_moment_about_the_origin():
+    """τ = [f; r × f] against the moment written out by components (m_x = r_y f_z − r_z f_y, …), for numbers and
+    for CasADi symbols, which must give the same column."""
+    import casadi as ca
+
+    from rovctl.vessel.model import point_force_wrench
+
+    r, f = np.array([0.3, -0.2, 0.1]), np.array([10.0, 5.0, -2.0])
+    by_hand = np.array([10.0, 5.0, -2.0, (-0.2) * (-2.0) - 0.1 * 5.0, 0.1 * 10.0 - 0.3 * (-2.0), 0.3 * 5.0 - (-0.2) * 10.0])
+    np.testing.assert_allclose(point_force_wrench(r, f), by_hand, rtol=0, atol=1e-15)
+    rs, fs = ca.SX.sym("r", 3), ca.SX.sym("f", 3)
+    fn = ca.Function("w", [rs, fs], [point_force_wrench(rs, fs)])
+    np.testing.assert_array_equal(np.array(fn(r, f)).ravel(), point_force_wrench(r, f))
+    np.testing.assert_array_equal(np.array(point_force_wrench(ca.DM(r), f)).ravel(), point_force_wrench(r, f))

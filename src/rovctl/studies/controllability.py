@@ -30,7 +30,7 @@ import numpy as np
 import scipy.optimize as so
 
 from ..errors import InputError
-from ..vessel.model import VesselModel, rotation
+from ..vessel.model import VesselModel, point_force_wrench, rotation
 from ..vessel.params import DOF_NAMES, STATE_NAMES, VesselParameters
 from ..vessel.thrusters import REDUCED_DOFS, force_bounds, lumped_configuration, thrust_configuration, thruster_index
 
@@ -323,7 +323,7 @@ def cable_wrench(eta, force_ned, attachment) -> np.ndarray:
     """
     R = rotation(np.asarray(eta, float)[3:6])  # the model's R(Θ)
     f = R.T @ np.asarray(force_ned, float)
-    return np.concatenate([f, np.cross(np.asarray(attachment, float), f)])
+    return point_force_wrench(attachment, f)
 
 
 def _attachment(params: VesselParameters, attachment):

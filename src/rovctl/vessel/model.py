@@ -47,6 +47,7 @@ __all__ = [
     "EXTENDED",
     "rotation_matrix",
     "rotation",
+    "point_force_wrench",
     "rotations",
     "angular_transform",
     "kinematics_matrix",
@@ -136,6 +137,17 @@ def rotation_matrix(Theta):
 
 
 _ROTATION: list = []
+
+
+def point_force_wrench(r, f):
+    """τ = [f; r × f]: the generalised force (6,) of the force ``f`` (3,) acting at the point ``r`` (3,), both in
+    the body frame — the force and its moment about the body origin. The one home of that law: a thruster's
+    column of T, the tether's and the applied pull's τ_ext, the load cell's feed-forward. CasADi symbols or
+    matrices give a CasADi column, numbers a numpy array."""
+    if isinstance(f, (ca.SX, ca.MX, ca.DM)) or isinstance(r, (ca.SX, ca.MX, ca.DM)):
+        return ca.vertcat(f, ca.cross(r, f))
+    f = np.asarray(f, dtype=float)
+    return np.concatenate([f, np.cross(np.asarray(r, dtype=float), f)])
 
 
 def rotation(Theta) -> np.ndarray:

@@ -53,6 +53,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import InputError
+from .model import point_force_wrench
 from .params import Thruster, VesselParameters
 
 __all__ = [
@@ -98,9 +99,7 @@ REDUCED_DOFS = (0, 1, 2, 5)
 
 def thruster_column(t: Thruster) -> np.ndarray:
     """[d; r × d]: the generalised force of 1 N from thruster ``t``."""
-    d = np.asarray(t.direction, float)
-    r = np.asarray(t.position, float)
-    return np.concatenate([d, np.cross(r, d)])
+    return point_force_wrench(t.position, t.direction)
 
 
 def thrust_configuration(params: VesselParameters, failed=()) -> np.ndarray:

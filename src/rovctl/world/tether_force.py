@@ -38,7 +38,7 @@ import numpy as np
 
 from ..config import REQUIRED, Schema, number, vector
 from ..errors import InputError
-from ..vessel.model import rotation_matrix
+from ..vessel.model import point_force_wrench, rotation_matrix
 
 __all__ = ["TETHER_FORCE", "TETHER_FORCE_STATE", "TetherForceConfig", "AppliedTetherForce", "TetherFeedForward",
            "tether_force_step_function", "feed_forward_function", "load_cell_function", "load_cell_rng",
@@ -143,7 +143,7 @@ def tether_force_step_function(config: TetherForceConfig, name: str = "tether_fo
         level = ca.if_else(t_rel >= -_ONSET_TOLERANCE, 1.0, 0.0)
     F = config.magnitude * level * ca.DM(config.unit_direction)
     f_b = ca.mtimes(rotation_matrix(eta[3:6]).T, F)  # body frame, Fossen 2011 eq. 2.18
-    tau = ca.vertcat(f_b, ca.cross(ca.DM(config.attachment), f_b))
+    tau = point_force_wrench(ca.DM(config.attachment), f_b)
     return ca.Function(name, [clock, eta, dt], [clock + dt, tau, F], ["clock", "eta", "dt"],
                        ["clock_next", "tau_ext", "force_ned"])
 
@@ -205,7 +205,7 @@ def feed_forward_function(attachment, name: str = "tether_feed_forward") -> ca.F
     """The load-cell feed-forward as a Function: ``tether_feed_forward(f_measured[3] body N) -> tau_ff[6]``,
     τ_ff = −[f̃; r_att × f̃] (the wrench that cancels the measured pull)."""
     f = ca.SX.sym("f_measured", 3)
-    tau = -ca.vertcat(f, ca.cross(ca.DM(np.asarray(attachment, float)), f))
+    tau = -point_force_wrench(ca.DM(np.asarray(attachment, float)), f)
     return ca.Function(name, [f], [tau], ["f_measured"], ["tau_ff"])
 
 

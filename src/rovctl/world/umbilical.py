@@ -45,7 +45,7 @@ import numpy as np
 
 from ..config import Field, Schema, boolean, integer, number, vector
 from ..errors import InputError, ModelError
-from ..vessel.model import rotation
+from ..vessel.model import point_force_wrench, rotation
 from ..vessel.params import VesselParameters
 
 __all__ = [
@@ -568,7 +568,7 @@ class MoorDynUmbilical:
     def _body_wrench(self, R, f_ned) -> np.ndarray:
         # the NED force rotated into the body frame, F_b = R(Θ)ᵀ f_n, and its moment r_att × F_b
         f_b = R.T @ f_ned
-        return np.concatenate([f_b, np.cross(self.config.attachment, f_b)])
+        return point_force_wrench(self.config.attachment, f_b)
 
     def _settle(self, eta0, duration: float) -> None:
         p0, _ = attachment_kinematics(self._rotation(eta0), eta0, np.zeros(6), self.config.attachment)
