@@ -165,3 +165,18 @@ def test_cli_thrusters_text_and_bad_input(capsys):
     assert main(["thrusters", "--model", str(MODEL), "--cable-force", "1,2"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--cable-force" in err
+
+
+def test_dof_capacity_is_each_thruster_at_its_larger_bound_summed(params):
+    """``dof_capacity`` against the sum written as loops over the thrusters (Σ_j |T_ij| max(|u_min,j|, |u_max,j|)),
+    and never below what a DOF can reach alone (``dof_reach``, the sign-aware bound it majorises)."""
+    from rovctl.control.baseline import dof_reach
+    from rovctl.vessel.thrusters import dof_capacity
+
+    T = thrust_configuration(params)
+    u_min, u_max = force_bounds(params)
+    loops = [sum(abs(T[i, j]) * max(abs(u_min[j]), abs(u_max[j])) for j in range(T.shape[1])) for i in range(6)]
+    cap = dof_capacity(T, u_min, u_max)
+    np.testing.assert_allclose(cap, loops, rtol=1e-15, atol=0)
+    lo, hi = dof_reach(T, u_min, u_max)
+    assert np.all(cap >= np.maximum(np.abs(lo), np.abs(hi)) - 1e-12)

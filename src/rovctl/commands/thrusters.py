@@ -60,6 +60,7 @@ def report(model, cable_force, attachment=None) -> dict:
     from ..vessel.params import DOF_NAMES
     from ..vessel.thrusters import (
         command_limits,
+        dof_capacity,
         force_bounds,
         lumped_configuration,
         neutral_command,
@@ -83,7 +84,7 @@ def report(model, cable_force, attachment=None) -> dict:
         thrust_map["force_max"] = p.force_max
     # the capacity per DOF of the box alone, Σ_i |T_ji| max(|u_min,i|, u_max,i) (N, N·m): the LP's pure
     # authority below is the attainable part with the other DOFs held at zero
-    capacity = (np.abs(T) @ np.maximum(np.abs(u_min), np.abs(u_max))).tolist()
+    capacity = dof_capacity(T, u_min, u_max).tolist()
     failed_single = {}
     for i, name in enumerate(p.thruster_names):
         mask = np.zeros(len(p.thrusters), bool)

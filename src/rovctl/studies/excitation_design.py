@@ -226,11 +226,9 @@ def expected_errors(F, names, threshold: float = THRESHOLD):
 def thruster_capacity(params) -> np.ndarray:
     """Per-DOF capacity of the thrusters, Σ_j |T_ij| max(|u_min,j|, u_max,j) (6,), N and N·m (as
     ``rovctl thrusters`` prints it)."""
-    from ..vessel.thrusters import force_bounds, thrust_configuration
+    from ..vessel.thrusters import dof_capacity, force_bounds, thrust_configuration
 
-    T = thrust_configuration(params)
-    u_min, u_max = force_bounds(params)
-    return np.abs(T) @ np.maximum(np.abs(u_min), np.abs(u_max))
+    return dof_capacity(thrust_configuration(params), *force_bounds(params))
 
 
 @dataclass

@@ -58,6 +58,7 @@ from .params import Thruster, VesselParameters
 
 __all__ = [
     "thrust_configuration",
+    "dof_capacity",
     "lateral_thrusters",
     "force_bounds",
     "force_to_rpm",
@@ -111,6 +112,13 @@ def thrust_configuration(params: VesselParameters, failed=()) -> np.ndarray:
     for name in failed:
         params.thruster(name)  # validates the name
     return np.column_stack([thruster_column(t) for t in params.thrusters])
+
+
+def dof_capacity(T, u_min, u_max) -> np.ndarray:
+    """The thrusters' capacity per DOF, Σ_j |T_ij| max(|u_min,j|, |u_max,j|) (6,), N and N·m: what each DOF would
+    get with every thruster at its larger bound in the DOF's favour — the box alone, an upper bound on the
+    attainable (:func:`rovctl.control.baseline.dof_reach` is the sign-aware bound)."""
+    return np.abs(np.asarray(T, float)) @ np.maximum(np.abs(np.asarray(u_min, float)), np.abs(np.asarray(u_max, float)))
 
 
 def force_bounds(params: VesselParameters, failed=()) -> tuple[np.ndarray, np.ndarray]:
