@@ -28,6 +28,22 @@ time (``time.thread_time``) of every ``controller.step``: median, p99, max, and 
 median ≤ 1.0 ms on the CPU figures (on a shared machine the wall figures include other jobs'
 preemptions). ``ROVCTL_BENCH_NMPC_ONLY=under_load`` (or a comma-separated list of variant names)
 runs only those; do-mpc then runs only if ``do_mpc_default`` is listed.
+
+``survey`` (issue: the NMPC survey at ≤ 1.5× its solve time, a solve ≈ 0.5 ms): the default survey flown by
+the NMPC in this process (``scenarios/survey.toml``, ``controller.type = "nmpc"``, the compiled engine), with
+its solve median / p95 in µs, Σ solve time, the loop time and loop ÷ Σ solve; the one compiled call per sample
+alone (``fused_call``: CPU time of ``nmpc_rti`` on every logged input of that survey, replayed after it, no
+Python around it); and HPIPM's iterations on every fifth of those QPs (``hpipm_iterations``). With
+``$ROVCTL_HPIPM_PREFIX`` set (an HPIPM/BLASFEO built for the CPU, docs/nmpc.md §4) the survey is flown twice,
+with the wheel's HPIPM (the peer, ``survey_wheel``) and with the prefix's (``survey_tuned``), and the replay
+times both libraries on the same inputs, in turns; the survey's metrics of the two are reported side by side
+(they agree to ~12 digits). ``ROVCTL_BENCH_NMPC_ONLY=survey`` runs only this.
+
+``callgrind`` (only when named in ``ROVCTL_BENCH_NMPC_ONLY``; needs valgrind): instructions per compiled call,
+load-independent, split into HPIPM's IPM, its Riccati factorisation, CasADi's conic glue and the
+preparation — the table of docs/nmpc.md §4. The survey's logged inputs of samples 1000–1049 are written to a
+raw file and a small C harness (:data:`HARNESS_C`) calls the library on them under
+``valgrind --tool=callgrind --toggle-collect=nmpc_rti``.
 """
 
 from __future__ import annotations
@@ -295,6 +311,191 @@ def under_load(model, configs: dict, plant, dt: float, n_steps: int = N_STEPS) -
     return out
 
 
+#: the survey metrics reported beside the times (the closed loop must not change with a faster solve)
+SURVEY_METRICS = ("cross_track_rms_m", "altitude_rms_error_m", "min_altitude_m", "thrust_effort_Ns", "solver_failures",
+                  "mission_complete")
+
+
+def _fly_survey(record: bool) -> tuple[dict, list, object]:
+    """The default NMPC survey in this process: (figures, the fused call's inputs of every solve if ``record``,
+    the controller's compiled call). With ``record`` the figures hold HPIPM's iteration counts too
+    (:func:`_qp_iterations`)."""
+    from rovctl.control import nmpc
+    from rovctl.mission.scenario import load_scenario
+    from rovctl.mission.simulate import run
+
+    calls: list = []
+    fused: list = []
+    original = nmpc.NMPCController._solve_rti_fused
+
+    def recording(self, w_guess, par, lbx, ubx):
+        if record:
+            x_prev = self._x_prev if self._x_prev is not None else np.zeros(12)
+            calls.append((w_guess.copy(), par.copy(), lbx.copy(), ubx.copy(), x_prev.copy(), self.u_prev.copy(),
+                          float(self._fused_alpha)))
+        if not fused:
+            fused.extend([self._fused, self])
+        return original(self, w_guess, par, lbx, ubx)
+
+    nmpc.NMPCController._solve_rti_fused = recording
+    try:
+        res = run(load_scenario(ROOT / "scenarios" / "survey.toml", overrides={"controller": {"type": "nmpc"}}))
+    finally:
+        nmpc.NMPCController._solve_rti_fused = original
+    ts = res.data[:, res.columns.index("solve_time_s")]
+    ts = ts[np.isfinite(ts) & (ts > 0)]
+    m = res.metrics
+    fig = {"solves": int(ts.size), "solve_median_us": float(np.median(ts) * 1e6),
+           "solve_p95_us": float(np.percentile(ts, 95) * 1e6), "solve_sum_s": float(ts.sum()),
+           "loop_time_s": float(m["loop_time_s"]), "loop_over_solve_sum": float(m["loop_time_s"] / ts.sum()),
+           "goal_loop_le_1p5_solve": bool(m["loop_time_s"] <= 1.5 * ts.sum()),
+           "metrics": {k: m.get(k) for k in SURVEY_METRICS}}
+    if record and fused:
+        fig["hpipm_iterations"] = _qp_iterations(fused[1], calls[::5])
+    return fig, calls, fused[0] if fused else None
+
+
+def _qp_iterations(ctrl, calls) -> dict:
+    """HPIPM's iterations on recorded inputs of the compiled call, through the Python path's Functions (the
+    compiled call does not report them): the estimator, the preparation, then CasADi's HPIPM interface with the
+    same options — the QP the compiled call solves."""
+    prep, qp, sd = ctrl._prep_function(), ctrl._qp(), ctrl._pslices["d"]
+    its = []
+    for w, par, lbx, ubx, x_prev, u_prev, alpha in calls:
+        if alpha > 0:
+            par = par.copy()
+            par[sd] = np.array(ctrl._estimator(par[sd], x_prev, u_prev, par[:12], alpha)).ravel()
+        H, grad, A, g, _ = prep(w, par)
+        g = np.array(g).ravel()
+        qp(h=H, g=grad, a=A, lba=ctrl._lbg - g, uba=ctrl._ubg - g, lbx=lbx - w, ubx=ubx - w)
+        its.append(int(qp.stats()["iter_count"]))
+    its = np.array(its)
+    return {"qps": int(its.size), "median": float(np.median(its)), "mean": float(its.mean()),
+            "p95": float(np.percentile(its, 95)), "max": int(its.max()),
+            "histogram": {int(k): int(v) for k, v in zip(*np.unique(its, return_counts=True))}}
+
+
+def _replay(calls, *libraries) -> list:
+    """CPU time (``time.thread_time``) of each compiled call alone on every recorded input, µs; with several
+    libraries they take turns on each input, so that a change of the machine's load hits them alike."""
+    ts = np.empty((len(libraries), len(calls)))
+    for i, args in enumerate(calls):
+        for j, fused in enumerate(libraries):
+            c0 = time.thread_time()
+            fused(*args)
+            ts[j, i] = time.thread_time() - c0
+    return [{"calls": len(calls), "median_us": float(np.median(t) * 1e6), "p95_us": float(np.percentile(t, 95) * 1e6),
+             "library": fused.library.name} for t, fused in zip(ts, libraries)]
+
+
+def survey() -> dict:
+    """The NMPC survey's solve and loop times (and, with ``$ROVCTL_HPIPM_PREFIX``, the wheel's HPIPM as its peer)."""
+    prefix = os.environ.get("ROVCTL_HPIPM_PREFIX")
+    out: dict = {"how": "default survey, controller.type = nmpc, compiled engine, in this process; solve = wall time "
+                        "of controller.step; fused_call = CPU time of the compiled call replayed on the survey's inputs",
+                 "hpipm_prefix": prefix}
+    if not prefix:
+        out["survey"], calls, fused = _fly_survey(record=True)
+        out["fused_call"], = _replay(calls, fused)
+        return out
+    try:
+        del os.environ["ROVCTL_HPIPM_PREFIX"]
+        out["survey_wheel"], calls, fused_wheel = _fly_survey(record=True)
+    finally:
+        os.environ["ROVCTL_HPIPM_PREFIX"] = prefix
+    out["survey_tuned"], _, fused_tuned = _fly_survey(record=False)
+    out["fused_call_wheel"], out["fused_call_tuned"] = _replay(calls, fused_wheel, fused_tuned)
+    out["fused_call_tuned_over_wheel"] = out["fused_call_tuned"]["median_us"] / out["fused_call_wheel"]["median_us"]
+    out["solve_median_tuned_over_wheel"] = (out["survey_tuned"]["solve_median_us"]
+                                            / out["survey_wheel"]["solve_median_us"])
+    return out
+
+
+#: calls ``<fn>`` of a CasADi-generated library on samples of a raw file: rows of [w, p, lbx, ubx, x_prev, u_prev,
+#: alpha] (doubles); arguments: library, function, file, nw, np, nu
+HARNESS_C = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include <dlfcn.h>
+typedef long long int ci;
+typedef int (*fn_t)(const double**, double**, ci*, double*, int);
+typedef int (*work_t)(ci*, ci*, ci*, ci*);
+int main(int argc, char** argv) {
+  char nm[300]; void* h = dlopen(argv[1], RTLD_NOW); if (!h) { puts(dlerror()); return 1; }
+  fn_t f = (fn_t) dlsym(h, argv[2]); snprintf(nm, sizeof nm, "%s_work", argv[2]); work_t wk = (work_t) dlsym(h, nm);
+  int nw = atoi(argv[4]), np = atoi(argv[5]), nu = atoi(argv[6]), row = 3 * nw + np + 12 + nu + 1;
+  FILE* fp = fopen(argv[3], "rb"); fseek(fp, 0, SEEK_END); long n = ftell(fp) / 8 / row; fseek(fp, 0, SEEK_SET);
+  double* S = malloc(n * row * 8); if (fread(S, 8, n * row, fp) != (size_t) (n * row)) return 1; fclose(fp);
+  ci a, r, i, w; wk(&a, &r, &i, &w);
+  const double** arg = calloc(a + 8, sizeof(void*)); double** res = calloc(r + 8, sizeof(void*));
+  ci* iw = calloc(i + 1, sizeof(ci)); double* ww = calloc(w + 1, 8);
+  double *wn = malloc(nw * 8), cost, d[6], *lx = malloc(nw * 8), *lg = malloc(nw * 8), sum = 0;
+  for (long k = 0; k < n; k++) {
+    double* s = S + k * row;
+    arg[0] = s; arg[1] = s + nw; arg[2] = s + nw + np; arg[3] = s + 2 * nw + np; arg[4] = s + 3 * nw + np;
+    arg[5] = s + 3 * nw + np + 12; arg[6] = s + 3 * nw + np + 12 + nu;
+    res[0] = wn; res[1] = &cost; res[2] = d; res[3] = lx; res[4] = lg;
+    if (f(arg, res, iw, ww, 0)) printf("sample %ld failed\n", k);
+    sum += cost;
+  }
+  printf("samples %ld cost sum %.10g\n", n, sum);
+  return 0;
+}
+"""
+
+
+def _callgrind_split(path: Path, n: int) -> dict:
+    """Inclusive instructions per call of the named parts, from callgrind_annotate."""
+    import re
+    import subprocess
+
+    text = subprocess.run(["callgrind_annotate", "--inclusive=yes", str(path)], capture_output=True, text=True).stdout
+    inc = {}
+    for m in re.finditer(r"^\s*([\d,]+) \([^)]*\)\s+\?\?\?:(\S+)", text, re.M):
+        inc.setdefault(m.group(2).replace(".constprop.0", ""), int(m.group(1).replace(",", "")))
+    total = inc.get("nmpc_rti", 0)
+    hpipm = inc.get("d_ocp_qp_ipm_solve", 0)
+    glue = inc.get("nmpc_rti_hpipm_solve", 0) - hpipm
+    parts = {"total": total, "hpipm_ipm": hpipm, "hpipm_riccati": inc.get("d_ocp_qp_fact_solve_kkt_step", 0),
+             "conic_glue": glue, "preparation_and_estimator": total - inc.get("nmpc_rti_hpipm_solve", 0)}
+    return {k: {"instructions_per_call": v / n, "fraction": v / total if total else float("nan")} for k, v in parts.items()}
+
+
+def callgrind() -> dict:
+    """Instructions per compiled call on 50 of the survey's logged inputs (wheel's HPIPM, and the prefix's)."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    if not (shutil.which("valgrind") and shutil.which("gcc") and shutil.which("callgrind_annotate")):
+        return {"skipped": "needs valgrind and gcc"}
+    prefix = os.environ.get("ROVCTL_HPIPM_PREFIX")
+    libs = {}
+    try:
+        os.environ.pop("ROVCTL_HPIPM_PREFIX", None)
+        _, calls, libs["wheel"] = _fly_survey(record=True)
+    finally:
+        if prefix:
+            os.environ["ROVCTL_HPIPM_PREFIX"] = prefix
+    if prefix:  # the same survey's controller, its call linked against the prefix
+        _, _, libs["tuned"] = _fly_survey(record=False)
+    out: dict = {"samples": "survey solves 1000-1049 (3 HPIPM iterations each)", "valgrind": "callgrind, Ir"}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        rows = np.array([np.concatenate([a[0], a[1], a[2], a[3], a[4], a[5], [a[6]]]) for a in calls[1000:1050]])
+        rows.astype("<f8").tofile(tmp / "samples.bin")
+        (tmp / "harness.c").write_text(HARNESS_C)
+        subprocess.run(["gcc", "-O2", "-o", str(tmp / "harness"), str(tmp / "harness.c"), "-ldl"], check=True)
+        nw, npar, nu = len(calls[0][0]), len(calls[0][1]), len(calls[0][5])
+        for name, lib in libs.items():
+            cg = tmp / f"{name}.out"
+            subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={cg}", "--toggle-collect=nmpc_rti",
+                            str(tmp / "harness"), str(lib.library), "nmpc_rti", str(tmp / "samples.bin"), str(nw),
+                            str(npar), str(nu)], capture_output=True, check=True)
+            out[name] = _callgrind_split(cg, len(rows))
+    return out
+
+
 def run() -> dict:
     """Measure every variant; returns the JSON-ready figures."""
     import casadi as ca
@@ -347,6 +548,10 @@ def run() -> dict:
             ph = r["phases_s"][1:] * 1e3
             out["variants"][name]["preparation_median_ms"] = float(np.median(ph[:, 0]))
             out["variants"][name]["feedback_median_ms"] = float(np.median(ph[:, 1]))
+    if not only or "survey" in only:
+        out["survey"] = survey()
+    if "callgrind" in only:
+        out["callgrind"] = callgrind()
     if not only or "under_load" in only:
         out["under_load"] = under_load(model, {
             "rti_hpipm_compiled": variants["rti_hpipm_compiled"],

@@ -78,7 +78,9 @@ Solvers
     ``ca.conic`` plugin (``osqp``, ``qpoases``, ``qrqp``). With ``compile = true`` the sample is
     compiled to C (cached by a hash of its code in ``rovctl.vessel.codegen.cache_dir()``): with HPIPM
     the estimator, the preparation and the QP are one C call (:meth:`NMPCController._rti_function`,
-    linked against the HPIPM in CasADi's wheel), otherwise the preparation alone.
+    linked against the HPIPM in CasADi's wheel, or statically against an HPIPM/BLASFEO built for the CPU
+    in ``$ROVCTL_HPIPM_PREFIX``: the same QP and iterations, the call ≈ 1.6–1.8× faster; docs/nmpc.md
+    §4), otherwise the preparation alone.
 ``"ipopt"``
     The same NLP solved by IPOPT to convergence (the reference).
 ``"sqp"``

@@ -556,14 +556,58 @@ def compile_with_solver(fn: ca.Function, solver: str, name: str | None = None) -
     runtime's per-call set-up. The library is cached by the SHA-256 of the (patched) C and the flags.
     Every output of the conic must be used by ``fn`` (CasADi's generated solver code writes its
     multipliers without checking for a missing output).
+
+    HPIPM built for the CPU: with ``$ROVCTL_HPIPM_PREFIX`` set to a folder holding ``include/`` (HPIPM's and
+    BLASFEO's headers) and ``lib/libhpipm.a``, ``lib/libblasfeo.a`` (built with ``-fPIC``), an HPIPM solver is
+    linked statically against those instead of the wheel's. CasADi's wheel ships BLASFEO for its GENERIC
+    target (plain-C 4×4 kernels); BLASFEO's X64_INTEL_HASWELL kernels (AVX2, FMA) make the NMPC's QP ≈ 2.8×
+    fewer instructions (docs/nmpc.md §4, with the build recipe). The prefix is used only if every
+    ``hpipm_*.h`` and ``blasfeo_*.h`` of the wheel is byte-identical in it (but ``blasfeo_target.h``, which
+    names the kernels): CasADi's generated code lays out HPIPM's structs from the wheel's headers. A prefix
+    that does not match, or whose BLASFEO needs an instruction set this CPU lacks
+    (``TARGET_NEED_FEATURE_*`` against ``/proc/cpuinfo``), is a RuntimeError naming the reason. The digests
+    of the two archives are part of the cache key, so a rebuilt prefix is a new library.
     """
     if solver not in _SOLVER_LIBRARIES:
         raise ValueError(f"no C code path for QP solver {solver!r}; use one of {sorted(_SOLVER_LIBRARIES)}")
     name = name or fn.name()
     root = Path(ca.__file__).resolve().parent
     libs = _SOLVER_LIBRARIES[solver]
-    flags = ["-std=c99", "-O2", "-shared", "-fPIC", f"-I{root / 'include'}"]
-    if libs:
-        flags += [f"-L{root}", f"-Wl,-rpath,{root}", "-Wl,--no-as-needed", *[f"-l{lib}" for lib in libs]]
+    flags = ["-std=c99", "-O2", "-shared", "-fPIC"]
+    prefix = os.environ.get("ROVCTL_HPIPM_PREFIX") if solver == "hpipm" else None
+    if prefix:
+        import re
+
+        prefix = Path(prefix).resolve()
+        inc, archives = prefix / "include", [prefix / "lib" / f"lib{lib}.a" for lib in libs]
+        wheel = [h for h in sorted((root / "include").glob("*.h")) if h.name.startswith(("hpipm_", "blasfeo_"))
+                 and h.name != "blasfeo_target.h"]
+        differ = [h.name for h in wheel if not (inc / h.name).is_file() or (inc / h.name).read_bytes() != h.read_bytes()]
+        missing = [str(a) for a in archives if not a.is_file()]
+        if differ or missing:
+            raise RuntimeError(f"ROVCTL_HPIPM_PREFIX={prefix} does not match CasADi {ca.__version__}'s HPIPM: "
+                               + (f"headers differ ({', '.join(differ[:5])})" if differ else f"missing {missing}"))
+        need = re.findall(r"^#define TARGET_NEED_FEATURE_(\w+)", (inc / "blasfeo_target.h").read_text(), re.M)
+        try:
+            cpu = set(re.search(r"^flags\s*:(.*)$", Path("/proc/cpuinfo").read_text(), re.M).group(1).split())
+        except (OSError, AttributeError):
+            cpu = set()
+        lacking = [f for f in need if {"SSE3": "pni"}.get(f, f.lower()) not in cpu]
+        if lacking:
+            raise RuntimeError(f"ROVCTL_HPIPM_PREFIX={prefix}: its BLASFEO needs {', '.join(lacking)}, "
+                               f"which this CPU does not report")
+        digest = hashlib.sha256(b"".join(a.read_bytes() for a in archives)).hexdigest()[:20]
+        # the archives come before the C file on gcc's line, so the objects the generated code calls are pulled
+        # in by name (-u: one symbol of each of HPIPM's OCP-QP dimension, QP, solution and IPM objects, which
+        # hold every d_ocp_qp_* function CasADi's code calls; the rest follows from them), and hidden: no clash
+        # with the wheel's libhpipm that CasADi's own conic plugin loads into the same process. The define only
+        # puts the archives' digest into the cache key
+        anchors = ("d_ocp_qp_dim_create", "d_ocp_qp_create", "d_ocp_qp_sol_create", "d_ocp_qp_ipm_solve")
+        flags += [f"-I{inc}", f"-DROVCTL_HPIPM_ARCHIVES={digest}", *[f"-Wl,-u,{a}" for a in anchors],
+                  *map(str, archives), "-Wl,--exclude-libs,ALL"]
+    else:
+        flags += [f"-I{root / 'include'}"]
+        if libs:
+            flags += [f"-L{root}", f"-Wl,-rpath,{root}", "-Wl,--no-as-needed", *[f"-l{lib}" for lib in libs]]
     so_path = compile_functions([fn], name, flags, patch=_patch_hpipm_defaults if solver == "hpipm" else None)
     return NativeFunction(so_path, fn=fn)
