@@ -108,8 +108,17 @@ def _pid(s: Scenario, ctrl_model: VesselModel, native: bool, failed0, generalise
                failed=failed0, native=native)
 
 
-def preflight(s: Scenario) -> list[str]:
-    """Check a scenario against its world before anything is computed.
+def _survey_world(s: Scenario):
+    """A survey's planned lines, its guidance and shadow ILOS, and its seabed (the seabed's own seeded stream):
+    built once per run — :func:`preflight` checks them and the run flies the same objects."""
+    lines = s.survey.lines(s.params.camera)  # planned at the camera's height, with run-in
+    guidance, ilos = _guidance(s, None, lines)  # a survey flies guidance, never an excitation manoeuvre
+    return lines, guidance, ilos, _survey_seabed(s, guidance, ilos, _rngs(s.seed)[4])
+
+
+def preflight(s: Scenario, world=None) -> list[str]:
+    """Check a scenario against its world before anything is computed (``world``: a survey's
+    :func:`_survey_world`, if already built).
 
     Raises :class:`InputError` for an NMPC set-up whose weights do not fit the vessel's thrusters, and
     (key ``initial.eta``) for a survey that starts at or below the true seabed, or off the seabed map; returns one-line warnings for a run whose truth will be partly
@@ -121,9 +130,7 @@ def preflight(s: Scenario) -> list[str]:
         input_weights(s.nmpc, len(s.params.thruster_names))  # the set-up's weights fit the vessel's thrusters
     if not s.is_survey:
         return []
-    lines = s.survey.lines(s.params.camera)
-    guidance, ilos = _guidance(s, None, lines)  # a survey flies guidance, never an excitation manoeuvre
-    seabed = _survey_seabed(s, guidance, ilos, _rngs(s.seed)[4])
+    _, guidance, ilos, seabed = world if world is not None else _survey_world(s)
     x0, y0, z0 = (float(v) for v in s.eta0[:3])
     depth0 = float(seabed.depth(x0, y0))
     if not np.isfinite(depth0):
@@ -174,7 +181,8 @@ def run(scenario: Scenario, progress: bool = False, native: bool = True, engine:
     """
     if engine not in ("auto", "python", "compiled"):
         raise InputError(f"unknown engine {engine!r} (auto, python, compiled)", key="engine")
-    notes = preflight(scenario)
+    world = _survey_world(scenario) if scenario.is_survey else None
+    notes = preflight(scenario, world)
     if warn is not None:
         for note in notes:
             warn(note)
@@ -186,10 +194,10 @@ def run(scenario: Scenario, progress: bool = False, native: bool = True, engine:
         if name is not None:
             runner = {"thesis": _run_compiled, "mission": _run_compiled_mission, "survey": _run_compiled_survey,
                       "survey_nmpc": _run_compiled_thrust_survey}[name]
-            return _apart_from_compile(runner(scenario, progress), compile_seconds(thread=True) - built)
+            return _apart_from_compile(runner(scenario, progress, world), compile_seconds(thread=True) - built)
         if engine == "compiled":
             raise InputError(f"the compiled loop does not apply to this scenario: {why}", scenario.source)
-    return _apart_from_compile(_run_python(scenario, progress, native), compile_seconds(thread=True) - built)
+    return _apart_from_compile(_run_python(scenario, progress, native, world), compile_seconds(thread=True) - built)
 
 
 def _apart_from_compile(res: RunResult, compile_s: float) -> RunResult:
@@ -202,7 +210,7 @@ def _apart_from_compile(res: RunResult, compile_s: float) -> RunResult:
     return res
 
 
-def _run_compiled(s: Scenario, progress: bool) -> RunResult:
+def _run_compiled(s: Scenario, progress: bool, world=None) -> RunResult:
     from .compiled import RowLog, ThesisLoop
 
     wall0 = time.perf_counter()
@@ -418,12 +426,12 @@ def _first_stop(rows, R, n, stop, done_at, dt, settle):
     return stop, new_done
 
 
-def _run_compiled_survey(s: Scenario, progress: bool) -> RunResult:
+def _run_compiled_survey(s: Scenario, progress: bool, world=None) -> RunResult:
     """A survey-family scenario on the compiled engine: the Python engine's objects, their Functions composed."""
     from .compiled import RowLog, SurveyLoop
 
     wall0 = time.perf_counter()
-    L = _assemble(s, native=False)
+    L = _assemble(s, native=False, world=world)
     dt = L.dt
     loop = SurveyLoop(L)
     n_max = int(np.floor(s.duration / dt + 1e-9)) + 1
@@ -447,7 +455,7 @@ def _run_compiled_survey(s: Scenario, progress: bool) -> RunResult:
     return _survey_result(L, R, faults, rows, theta_names, loop_time, wall0, rows[-1, R["th_next"]].copy(), 0)
 
 
-def _run_compiled_thrust_survey(s: Scenario, progress: bool) -> RunResult:
+def _run_compiled_thrust_survey(s: Scenario, progress: bool, world=None) -> RunResult:
     """A survey flown by the NMPC: its solve in Python, everything around it in one compiled call per solve.
 
     The Python engine's loop (:func:`_run_python`) split at the controller: at each solve sample k (every
@@ -463,7 +471,7 @@ def _run_compiled_thrust_survey(s: Scenario, progress: bool) -> RunResult:
     from .compiled import RowLog, ThrustSurveyLoop
 
     wall0 = time.perf_counter()
-    L = _assemble(s, native=False)
+    L = _assemble(s, native=False, world=world)
     dt, m = L.dt, L.thrust_every
     loop = ThrustSurveyLoop(L)
     n_max = int(np.floor(s.duration / dt + 1e-9)) + 1
@@ -533,13 +541,13 @@ def _run_compiled_thrust_survey(s: Scenario, progress: bool) -> RunResult:
                           solver_failures, fill)
 
 
-def _run_compiled_mission(s: Scenario, progress: bool) -> RunResult:
+def _run_compiled_mission(s: Scenario, progress: bool, world=None) -> RunResult:
     """A mission-family scenario on the compiled engine (:class:`rovctl.mission.compiled.MissionLoop`): the
     Python engine's objects, their Functions composed, the draws made chunk by chunk (:func:`_mission_inputs`)."""
     from .compiled import MissionLoop, RowLog
 
     wall0 = time.perf_counter()
-    L = _assemble(s, native=False)
+    L = _assemble(s, native=False, world=world)
     dt = L.dt
     loop = MissionLoop(L)
     n_max = int(np.floor(s.duration / dt + 1e-9)) + 1
@@ -768,9 +776,10 @@ class _Loop:
     feed_forward: Any = None  # the load cell's tether feed-forward (controller.feed_forward = "tether")
 
 
-def _assemble(s: Scenario, native: bool) -> _Loop:
+def _assemble(s: Scenario, native: bool, world=None) -> _Loop:
     """Build every runtime object of a run from the scenario, the same for both engines (seeded streams,
-    plant θ, guidance and its shadow ILOS, seabed, allocator, controller, actuation, supervisor, current)."""
+    plant θ, guidance and its shadow ILOS, seabed, allocator, controller, actuation, supervisor, current);
+    a survey's lines, guidance and seabed are ``world`` (:func:`_survey_world`) when given."""
     from ..control.allocation import make_allocator
 
     rng_plant, rng_sensor, rng_sonar, rng_env, rng_seabed = _rngs(s.seed)
@@ -787,12 +796,11 @@ def _assemble(s: Scenario, native: bool) -> _Loop:
 
     seabed = bottom = lines = None
     if s.is_survey:
-        lines = s.survey.lines(s.params.camera)  # planned at the camera's height, with run-in
         bottom = BottomFollowing(s, rng_sonar, max(1, int(round((s.sensors.sonar_dt or dt) / dt))),
                                  native=native)
-    guidance, ilos = _guidance(s, ctrl_model, lines)
-    if s.is_survey:
-        seabed = _survey_seabed(s, guidance, ilos, rng_seabed)
+        lines, guidance, ilos, seabed = world if world is not None else _survey_world(s)
+    else:
+        guidance, ilos = _guidance(s, ctrl_model, lines)
 
     failed0 = tuple(n for n, tf in s.faults.failures if tf <= 0.0)
     allocator = make_allocator(s.params, s.allocation, dt=s.thrust_dt)
@@ -841,10 +849,10 @@ def _assemble(s: Scenario, native: bool) -> _Loop:
     return _Loop(s=s, dt=dt, rng_sensor=rng_sensor, ctrl_model=ctrl_model, plant_model=plant_model, theta_true=theta_true, plant=plant, sensors=sensors, nav=nav, chain=chain, generalised=generalised, lines=lines, bottom=bottom, guidance=guidance, ilos=ilos, seabed=seabed, failed0=failed0, allocator=allocator, controller=controller, act=act, supervisor=supervisor, pending_faults=pending_faults, thrust_every=thrust_every, current=current, tether=tether, feed_forward=feed_forward)
 
 
-def _run_python(s: Scenario, progress: bool, native: bool) -> RunResult:
+def _run_python(s: Scenario, progress: bool, native: bool, world=None) -> RunResult:
     """The multirate loop: runtime objects stepping in Python, each calling its law's Function."""
     wall0 = time.perf_counter()
-    L = _assemble(s, native)
+    L = _assemble(s, native, world)
     faults = _FailureSchedule(L)  # for the saturated column, filled from the log after the run
     (dt, ctrl_model, theta_true, plant, sensors, nav, lines, bottom, guidance, ilos, seabed, controller, act,
      supervisor, pending_faults, thrust_every, current, tether) = (
