@@ -376,15 +376,15 @@ class _FailureSchedule:
                 self.points[-1] = (k, mask.copy(), lateral, under)
             else:
                 self.points.append((k, mask.copy(), lateral, under))
+        # the change points as arrays, for block()
+        self._starts = np.array([p[0] for p in self.points])
+        self._failed, self._lateral, self._under = (np.array([p[i] for p in self.points]) for i in (1, 2, 3))
 
     def block(self, k0: int, k1: int):
         """Samples k0 … k1 − 1: ``failed`` (m, n) 0/1, ``lateral`` (m,), ``under`` (m,), ``act_lost`` (m,)."""
         k = np.arange(k0, k1)
-        starts = np.array([p[0] for p in self.points])
-        idx = np.searchsorted(starts, k, side="right") - 1
-        failed = np.array([p[1] for p in self.points])[idx]
-        lateral = np.array([p[2] for p in self.points])[idx]
-        under = np.array([p[3] for p in self.points])[idx]
+        idx = np.searchsorted(self._starts, k, side="right") - 1
+        failed, lateral, under = self._failed[idx], self._lateral[idx], self._under[idx]
         act_lost = np.zeros(len(k))
         for j in self.lost_at:  # the samples at which a needed DOF lost its authority (a handful per run)
             if k0 <= j < k1:
@@ -399,9 +399,18 @@ def _first_stop(rows, R, n, stop, done_at, dt, settle):
     m = min(rows.shape[0], stop - n)
     if m <= 0:
         return stop, done_at
+    # most chunks hold none of it: the supervisor not finished, no divergence, the mission not done (or
+    # done and not yet settled by the chunk's last sample)
+    finished = rows[:m, R["finished"]][:, 0] > 0.5
+    diverged = rows[:m, R["x_next_finite"]][:, 0] < 0.5
+    if not (finished.any() or diverged.any()):
+        if done_at is None:
+            if not ((rows[:m, R["done"]][:, 0] > 0.5) & (rows[:m, R["mode"]][:, 0] < 0.5)).any():
+                return stop, None
+        elif settle is None or (n + m - 1) * dt - done_at < settle:
+            return stop, done_at
     j = np.arange(m)
     t = (n + j) * dt
-    finished = rows[:m, R["finished"]][:, 0] > 0.5
     if done_at is None:
         done = (rows[:m, R["done"]][:, 0] > 0.5) & (rows[:m, R["mode"]][:, 0] < 0.5)
         first = np.flatnonzero(done & ~(np.cumsum(finished) > 0))
@@ -415,7 +424,6 @@ def _first_stop(rows, R, n, stop, done_at, dt, settle):
         settled = t - new_done >= settle
         if done_at is None:
             settled &= j >= done_j
-    diverged = rows[:m, R["x_next_finite"]][:, 0] < 0.5
     hit = np.flatnonzero(finished | settled | diverged)
     if hit.size:
         jh = int(hit[0])
