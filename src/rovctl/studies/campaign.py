@@ -1321,23 +1321,32 @@ def plot_campaign(out_dir) -> list[Path]:
     fig.tight_layout()
     save(fig, "success.png")
 
-    # metric distributions
-    metrics = list(summary["metrics"])
+    # metric distributions: a histogram per metric that varies over the runs; the ones every run has the same
+    # value of (a campaign that never aborts: aborted = 0, …) listed below them instead of a panel each
+    values = {m: [v for v in (_as_float(r.get(m, "")) for r in rows.values()) if v is not None and math.isfinite(v)]
+              for m in summary["metrics"]}
+    metrics = [m for m, v in values.items() if v and min(v) < max(v)]
+    constant = [f"{m} = {v[0]:g}" for m, v in values.items() if v and min(v) == max(v)]
     n = max(1, len(metrics))
     ncol = min(3, n)
     nrow = int(math.ceil(n / ncol))
     # margins fixed in inches (the figure grows with the metrics): constrained layout measured every tick
     # label of the ≈ 36 panels and took half of this figure's time (13.3 s of 15.5 s at load ≈ 4, 6.2 s without)
-    height = 3.0 * nrow
+    per_line = max(1, 4 * ncol // 3)
+    notes = [", ".join(constant[i:i + per_line]) for i in range(0, len(constant), per_line)]
+    foot = 0.35 + (0.2 * (len(notes) + 1) + 0.15 if notes else 0.0)  # inches below the panels
+    height = 3.0 * nrow + foot - 0.35
     fig, axes = plt.subplots(nrow, ncol, figsize=(4 * ncol, height), squeeze=False)
-    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.35 / height, top=1.0 - 0.75 / height, hspace=0.5,
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=foot / height, top=1.0 - 0.75 / height, hspace=0.5,
                         wspace=0.28)
     for ax, m in zip(axes.flat, metrics):
-        vals = [v for v in (_as_float(r.get(m, "")) for r in rows.values()) if v is not None and math.isfinite(v)]
-        ax.hist(vals, bins=min(30, max(5, len(vals) // 4)), color="tab:blue", alpha=0.8)
+        ax.hist(values[m], bins=min(30, max(5, len(values[m]) // 4)), color="tab:blue", alpha=0.8)
         ax.set_title(literal(m), fontsize=9)
     for ax in list(axes.flat)[len(metrics):]:
         ax.axis("off")
+    if notes:
+        fig.text(0.07, 0.1 / height, "\n".join(literal(t) for t in ["the same in every run:", *notes]), fontsize=8,
+                 va="bottom")
     fig.suptitle("metric distributions", y=1.0 - 0.15 / height, va="top")
     save(fig, "metrics.png")
 
