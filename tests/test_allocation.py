@@ -342,3 +342,34 @@ def test_allocation_study_writes_table_and_plots(tmp_path, capsys):
                  "--grid", "5"]) == 0
     assert (out2 / "table.md").read_text() == (out / "table.md").read_text()
     assert main(["allocation-study", "--model", str(MODEL), "--out", str(out2), "--samples", "1"]) == 2
+
+
+def test_an_allocator_without_failures_allocates_as_the_full_one_with_all_thrusters_working():
+    """``without_failures()`` keeps only the all-working set's closed forms (a run with no failure scheduled):
+    for every demand — inside the box, binding bounds, beyond reach — and with a rate box it gives the
+    bits the full Function (all 2ⁿ sets, the reference) gives with nothing failed, for Minerva and the
+    BlueROV2 Heavy (8 thrusters: 256 sets); its generated C is a fraction of the full one's; and it refuses a
+    failure instead of allocating with tables it does not hold."""
+    from rovctl.control.allocation import make_allocator
+
+    root = Path(__file__).resolve().parents[1] / "models"
+    rng = np.random.default_rng(4)
+    for vessel in ("minerva.toml", "bluerov2_heavy.toml"):
+        params = load_vessel(root / vessel)
+        full = make_allocator(params, "qp", dt=0.1).function
+        alone = make_allocator(params, "qp", dt=0.1).without_failures()
+        lean = alone.function
+        n = len(params.thruster_names)
+        zero, free = np.zeros(n), np.full(n, np.inf)
+        for scale in (1.0, 50.0, 400.0, 5000.0):  # N, N·m: inside, binding, saturated, beyond reach
+            for _ in range(25):
+                tau = rng.standard_normal(6) * scale
+                prev = rng.uniform(-20.0, 20.0, n)
+                for du in (free, np.full(n, 5.0)):
+                    a = [np.array(v).ravel() for v in full(tau, prev, zero, du)]
+                    b = [np.array(v).ravel() for v in lean(tau, prev, zero, du)]
+                    for x, y in zip(a, b):
+                        np.testing.assert_array_equal(x, y)
+        assert len(lean.serialize()) < 0.5 * len(full.serialize())  # the tables were most of it
+        with pytest.raises(RuntimeError, match="without failures"):
+            alone.set_failed((params.thruster_names[0],))

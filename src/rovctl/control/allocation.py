@@ -417,28 +417,29 @@ class AllocationConfig:
 # the step Function
 
 
-def _failure_table(T, weights, dof_weights) -> list[np.ndarray] | None:
-    """T_w⁺ for every set of failed thrusters (index Σ 2^i over the failed i), or None for n > 10."""
+def _failure_table(T, weights, dof_weights, failures: bool = True) -> list[np.ndarray] | None:
+    """T_w⁺ for every set of failed thrusters (index Σ 2^i over the failed i; only the all-working set
+    without ``failures``), or None for n > 10."""
     n = T.shape[1]
     if n > 10:
         return None
     table = []
-    for k in range(2 ** n):
+    for k in range(2 ** n if failures else 1):
         mask = np.array([(k >> i) & 1 for i in range(n)], bool)
         table.append(weighted_pseudo_inverse(T, np.where(mask, np.inf, weights), dof_weights))
     return table
 
 
-def _unconstrained_table(T, weights, dof_weights) -> list[np.ndarray] | None:
-    """For every set of failed thrusters, the exact minimiser of the QP without its bounds:
-    u = (W + TᵀQT)⁻¹ TᵀQ τ over the working thrusters (0 for the failed), Q = SLACK_SCALE · dof_weights
-    (the stationarity of uᵀWu + (Tu − τ)ᵀQ(Tu − τ)); None for n > 10."""
+def _unconstrained_table(T, weights, dof_weights, failures: bool = True) -> list[np.ndarray] | None:
+    """For every set of failed thrusters (only the all-working set without ``failures``), the exact
+    minimiser of the QP without its bounds: u = (W + TᵀQT)⁻¹ TᵀQ τ over the working thrusters (0 for the
+    failed), Q = SLACK_SCALE · dof_weights (the stationarity of uᵀWu + (Tu − τ)ᵀQ(Tu − τ)); None for n > 10."""
     n = T.shape[1]
     if n > 10:
         return None
     W, Q = np.diag(np.asarray(weights, float)), SLACK_SCALE * np.diag(np.asarray(dof_weights, float))
     table = []
-    for k in range(2 ** n):
+    for k in range(2 ** n if failures else 1):
         on = np.array([not ((k >> i) & 1) for i in range(n)], bool)
         K = np.zeros((n, 6))
         if on.any():
@@ -449,7 +450,7 @@ def _unconstrained_table(T, weights, dof_weights) -> list[np.ndarray] | None:
 
 
 def allocation_step_function(T, u_min, u_max, weights, dof_weights, method: str = "qp", thesis_gain=None,
-                             max_iter: int = 1000, name: str = "allocation") -> ca.Function:
+                             max_iter: int = 1000, name: str = "allocation", failures: bool = True) -> ca.Function:
     """The allocation law as one named Function, ``u = allocation(τ, u_prev, failed, du_max)``.
 
     Parameters
@@ -465,6 +466,11 @@ def allocation_step_function(T, u_min, u_max, weights, dof_weights, method: str 
         L T₄⁺ of the thesis's allocation (method "thesis" only), applied to τ's rows X, Y, Z, N.
     max_iter : int
         qrqp's iteration limit (method "qp").
+    failures : bool
+        False for a run in which no thruster fails: the closed-form tables (the fallback's T_w⁺ and the
+        unconstrained minimiser, one entry per set of failed thrusters, 2ⁿ of them) hold only the
+        all-working set, and ``failed`` must stay 0. The C of the BlueROV2's 8 thrusters is then a fraction
+        of the 256 sets' straight-line code (≈ 50 s of gcc in a closed loop's library).
 
     Returns
     -------
@@ -518,7 +524,7 @@ def allocation_step_function(T, u_min, u_max, weights, dof_weights, method: str 
         if method == "thesis":
             G = np.asarray(thesis_gain, float).reshape(n, 4)
             return ca.mtimes(ca.DM(G), tau_s[list(REDUCED_DOFS)])
-        table = _failure_table(T, w, qd)
+        table = _failure_table(T, w, qd, failures)
         if table is None:  # too many thrusters for a table: the all-working inverse, failed columns zeroed
             return ca.if_else(off, 0.0, ca.mtimes(ca.DM(weighted_pseudo_inverse(T, w, qd)), tau_s))
         u_lin = ca.DM.zeros(n)
@@ -600,7 +606,7 @@ def allocation_step_function(T, u_min, u_max, weights, dof_weights, method: str 
     # Most demands leave every thruster inside its box: then the minimiser without the bounds is the QP's
     # minimiser (the problem is convex), known in closed form per failure set; qrqp runs only when a bound
     # binds (a Switch: only the branch taken is executed, on this call's data computed once above).
-    unc = _unconstrained_table(T, w, qd)
+    unc = _unconstrained_table(T, w, qd, failures)
     if unc is None:
         solved = qp_branch(*args_m)
         u_m, fb_m, res_m = solved[0:n], solved[n], solved[n + 1]
@@ -669,6 +675,7 @@ class Allocator:
         self._rate_limited = bool(np.any(np.isfinite(self.rate_limit)))
         self.max_iter = int(max_iter)
         self._call = None  # the CasADi VM (self.function) until compile()
+        self.failures_possible = True  # see without_failures()
         self._zeros = np.zeros(self.n)
         self._no_rate = np.full(self.n, np.inf)
         self.u_last: np.ndarray | None = None
@@ -687,7 +694,19 @@ class Allocator:
         never needs the graph)."""
         return allocation_step_function(self.T, self._u_min_nominal, self._u_max_nominal, self.weights,
                                         self.dof_weights, method=self.method, thesis_gain=self._thesis_gain(),
-                                        max_iter=self.max_iter, name=f"allocation_{self.method}")
+                                        max_iter=self.max_iter, name=f"allocation_{self.method}",
+                                        failures=self.failures_possible)
+
+    def without_failures(self) -> "Allocator":
+        """Declare that no thruster fails while this allocator flies (a run whose scenario schedules no
+        failure): :attr:`function` then holds the all-working set's closed forms only
+        (``allocation_step_function(..., failures=False)``), and :meth:`set_failed` refuses a failure.
+        Call before :attr:`function` is first used. Returns self."""
+        if "function" in self.__dict__ or self.failed:
+            raise RuntimeError("without_failures() must come before the allocation Function is built, on an "
+                               "allocator with no failed thruster")
+        self.failures_possible = False
+        return self
 
     def compile(self) -> "Allocator":
         """Call :attr:`function` as compiled C from now on (cached by its source; a few seconds once).
@@ -709,6 +728,9 @@ class Allocator:
         Their bounds become 0; methods that know about failures re-plan without them.
         """
         idx = thruster_index(self.params, names)
+        if idx and not self.failures_possible:
+            raise RuntimeError(f"a thruster failure ({', '.join(map(str, names))}) on an allocator declared "
+                               "without failures (Allocator.without_failures)")
         mask = np.zeros(self.n, bool)
         mask[idx] = True
         self._failed_mask = mask

@@ -812,6 +812,8 @@ def _assemble(s: Scenario, native: bool, world=None) -> _Loop:
 
     failed0 = tuple(n for n, tf in s.faults.failures if tf <= 0.0)
     allocator = make_allocator(s.params, s.allocation, dt=s.thrust_dt)
+    if not s.faults.failures:  # no thruster fails in this run: the allocation's closed forms for all working only
+        allocator.without_failures()
     controller = _controller(s, ctrl_model, native, failed0, generalised)
     act = Actuation(s, allocator, chain, controller.outputs, native=native)
     if s.controller_type == "pid":  # the PID's anti-windup reads the allocation's shortfall
