@@ -1006,6 +1006,9 @@ class _LocalPool:
 
     They are forked from this process where the platform has ``fork`` — they start with its imports (the
     closed loop's modules with ``preload``) and caches, no interpreter start-up — and spawned elsewhere.
+    The command starts them before any thread of its own; a program that calls :func:`run_campaign` from
+    several threads of its own (a Jupyter kernel has some) forks a threaded process — multiprocessing's
+    usual "fork" caveat, which Python 3.12+ warns about: ``workers=0`` or a ``--scheduler`` cluster avoid it.
     A run that kills its process (a crash in compiled code, the out-of-memory killer) breaks the pool:
     the runs then in flight are flown again one at a time in a new pool, and the one that kills its
     process alone is recorded as failed; the others' results are kept.
