@@ -580,17 +580,7 @@ def _run_compiled_mission(s: Scenario, progress: bool, world=None) -> RunResult:
     theta_names = L.ctrl_model.theta_names
     if L.guidance.state.size:  # the guidance ends where the Python engine leaves it
         L.guidance.state = rows[-1, R["g_next"]].copy()
-    cols, thr = _columns(s, theta_names, observer=False)
-    ci = {c: i for i, c in enumerate(cols)}
-    log = np.full((nrow, len(cols)), np.nan)
-    log[:, 0] = np.arange(nrow) * dt
-    nt = len(thr)
-    for col, seg, width in (("x", "x", 12), ("x_d", "eta_d", 6), ("u_d", "nu_d", 6), ("tau_X", "tau", 6),
-                            (f"u_{thr[0]}", "u", nt), (f"rpm_{thr[0]}", "rpm", nt),
-                            (f"theta_hat_{theta_names[0]}", "theta", len(theta_names)), ("waypoint", "waypoint", 1),
-                            ("tau_cmd_X", "tau_cmd", 6), ("current_n", "vc", 2), ("tau_ext_X", "tau_ext", 3),
-                            ("mode", "mode", 1)):
-        log[:, ci[col]:ci[col] + width] = rows[:, R[seg]]
+    cols, ci, log = _log_from_rows(s, rows, R, theta_names, dt)
     log[:, ci["solver_failed"]] = 0.0  # the MRAC never fails; solve_time_s (wall clock) is not kept
     log[:, ci["saturated"]] = saturation_from_log(log, cols, s, faults.block(0, nrow)[0])
     wall = time.perf_counter() - wall0
@@ -684,21 +674,7 @@ def _survey_result(L: "_Loop", R, faults: "_FailureSchedule", rows, theta_names,
             sup.decode(j * dt, codes, rows[j, R["sv_next"]], int(rows[j, R["mode0"]][0]))
     sup.state = rows[-1, R["sv_next"]].copy()
     sup.finished = bool(rows[-1, R["finished"]][0] > 0.5)
-    cols, thr = _columns(s, theta_names, observer=False)
-    log = np.full((nrow, len(cols)), np.nan)
-    ci = {c: i for i, c in enumerate(cols)}
-    log[:, 0] = np.arange(nrow) * dt
-    nt = len(thr)
-    for col, seg, width in (("x", "x", 12), ("x_d", "eta_d", 6), ("u_d", "nu_d", 6), ("tau_X", "tau", 6),
-                            (f"u_{thr[0]}", "u", nt), (f"rpm_{thr[0]}", "rpm", nt),
-                            (f"theta_hat_{theta_names[0]}" if theta_names else None, "theta", len(theta_names)),
-                            ("waypoint", "waypoint", 1), ("tau_cmd_X", "tau_cmd", 6), ("current_n", "vc", 2),
-                            ("mode", "mode", 1),
-                            ("seabed_depth", "seabed_depth", 1), ("altitude", "altitude", 1),
-                            ("altitude_est", "altitude_est", 1), ("altitude_ref", "altitude_ref", 1),
-                            ("cross_track", "cross_track", 1), ("on_line", "on_line", 1)):
-        if seg in R:  # a thrust controller's loop has no θ̂ and no τ_cmd rows
-            log[:, ci[col]:ci[col] + width] = rows[:, R[seg]]
+    cols, ci, log = _log_from_rows(s, rows, R, theta_names, dt)
     log[:, ci["tau_ext_X"]:ci["tau_ext_Z"] + 1] = 0.0
     log[:, ci["solver_failed"]] = 0.0
     if fill is not None:
@@ -716,6 +692,28 @@ def _survey_result(L: "_Loop", R, faults: "_FailureSchedule", rows, theta_names,
                      theta_names=tuple(theta_names),
                      extra={"coverage": coverage, "seabed": L.seabed, "lines": L.lines, "theta_true": L.theta_true,
                             "guidance": guidance, "events": list(sup.events)})
+
+
+def _log_from_rows(s: Scenario, rows, R, theta_names, dt: float):
+    """A compiled run's log from its rows (layout ``R``): (columns, their indices, log), every column the rows
+    hold copied into the log's place for it (a thrust controller's rows have no θ̂ and no τ_cmd, a mission's
+    no seabed or sonar columns), the rest NaN, ``t`` from the sample index."""
+    cols, thr = _columns(s, theta_names, observer=False)
+    ci = {c: i for i, c in enumerate(cols)}
+    log = np.full((rows.shape[0], len(cols)), np.nan)
+    log[:, 0] = np.arange(rows.shape[0]) * dt
+    nt = len(thr)
+    for col, seg, width in (("x", "x", 12), ("x_d", "eta_d", 6), ("u_d", "nu_d", 6), ("tau_X", "tau", 6),
+                            (f"u_{thr[0]}", "u", nt), (f"rpm_{thr[0]}", "rpm", nt),
+                            (f"theta_hat_{theta_names[0]}" if theta_names else None, "theta", len(theta_names)),
+                            ("waypoint", "waypoint", 1), ("tau_cmd_X", "tau_cmd", 6), ("current_n", "vc", 2),
+                            ("tau_ext_X", "tau_ext", 3), ("mode", "mode", 1),
+                            ("seabed_depth", "seabed_depth", 1), ("altitude", "altitude", 1),
+                            ("altitude_est", "altitude_est", 1), ("altitude_ref", "altitude_ref", 1),
+                            ("cross_track", "cross_track", 1), ("on_line", "on_line", 1)):
+        if seg in R:
+            log[:, ci[col]:ci[col] + width] = rows[:, R[seg]]
+    return cols, ci, log
 
 
 def saturation_from_log(log, cols, s: Scenario, failed) -> np.ndarray:
