@@ -337,7 +337,7 @@ def test_rewrites_that_keep_rows_formatted_give_the_bytes_of_one_write(tmp_path)
 
     dims = ["current_speed"]
     rows: dict = {}
-    lines: dict = {}
+    lines = campaign_mod._RowLines()
     out = tmp_path / "results.csv"
     for i in (3, 0, 7, 1, 2, 9):
         rows[i] = {"run_id": str(i), "seed": str(100 + i), "current_speed": repr(0.01 * i), "status": "ok",

@@ -692,18 +692,27 @@ def read_results(path) -> tuple[list[str], dict[int, dict[str, str]]]:
     return cols, rows
 
 
+class _RowLines:
+    """Each row's CSV line with the columns it was written under, and every column seen: what
+    :func:`_write_results` keeps between rewrites of one file."""
+
+    def __init__(self):
+        self.lines: dict = {}  # run id -> (row, columns, line)
+        self.keys: set = set()
+
+
 def _write_results(path: Path, rows: Mapping[int, Mapping[str, str]], dim_names=(), status: bool = True,
-                   lines: dict | None = None) -> None:
+                   lines: _RowLines | None = None) -> None:
     """Rewrite ``path`` (atomically) with ``rows``, sorted by run id, under the columns they have.
 
-    ``lines`` (a dict kept by the caller between rewrites) holds each row's CSV line with the columns it
+    ``lines`` (a :class:`_RowLines` kept by the caller between rewrites) holds each row's CSV line with the columns it
     was written under: a rewrite formats only the rows added since (or every row when a new metric
     adds a column), so rewriting a 1 000-row results.csv after each run costs a join, not 1 000 rows
     through ``csv`` (62 ms of CPU each time, measured under load ≈ 2.5). The bytes are the same.
     """
     fixed = list(_BASE_COLUMNS) + list(dim_names) + (list(_STATUS_COLUMNS) if status else [])
-    lines = {} if lines is None else lines
-    keys = lines.setdefault("keys", set())
+    kept = _RowLines() if lines is None else lines
+    lines, keys = kept.lines, kept.keys
     for rid, row in rows.items():
         if lines.get(rid, (None,))[0] is not row:  # rows are not changed in place: a new dict is a new row
             keys.update(row)
@@ -936,8 +945,7 @@ def _run_pending(campaign, out_dir, n_runs, pending, rows, timings, run_fn, pool
                file=sys.stderr)
 
     written = {"at": -math.inf, "cost": 0.0, "unwritten": 0}
-    result_lines: dict = {}  # each row's formatted line, kept between rewrites (_write_results)
-    timing_lines: dict = {}
+    result_lines, timing_lines = _RowLines(), _RowLines()  # each row's formatted line, kept between rewrites
 
     def write() -> None:
         t = time.perf_counter()
