@@ -13,7 +13,7 @@ import io
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -81,7 +81,7 @@ def test_round_trip_property(data):
 @settings(max_examples=80, deadline=None)
 @given(hnp.arrays(np.float64, hnp.array_shapes(min_dims=2, max_dims=2, min_side=1, max_side=12),
                   elements=st.floats(allow_nan=True, allow_infinity=False, width=64)))
-def test_orjson_path_writes_repr_s_bytes_nan_included(data):
+def test_orjson_path_writes_the_nested_rows_bytes_nan_included(data):
     """The orjson path (a flat array, every m-th comma made a newline, a NaN's bytes overwritten with "nan")
     writes byte for byte what the rows as nested arrays with text replacements give (:func:`_nested`, the
     way it was written before), NaN anywhere (first value, whole rows and columns) included, and reads back
@@ -94,6 +94,39 @@ def test_orjson_path_writes_repr_s_bytes_nan_included(data):
     back = np.loadtxt(io.BytesIO(text), delimiter=",", ndmin=2)
     assert np.array_equal(np.isnan(back), np.isnan(data))
     np.testing.assert_array_equal(_bits(back[~np.isnan(back)]), _bits(data[~np.isnan(data)]))
+
+
+@settings(max_examples=80, deadline=None)
+@given(hnp.arrays(np.float64, hnp.array_shapes(min_dims=2, max_dims=2, min_side=1, max_side=12),
+                  elements=st.floats(allow_nan=True, allow_infinity=True, width=64)),
+       st.lists(st.integers(0, 12), max_size=4))
+@example(np.array([[1e-05, np.inf], [2.5e-07, -np.inf], [3e-9, np.nan]]), [1])  # the notations repr writes otherwise
+def test_a_table_s_bytes_do_not_depend_on_where_it_is_cut_nan_and_infinity_included(data, cuts):
+    """Each value as orjson formats it alone (a second formatting, value by value), ``nan``, ``inf`` and
+    ``-inf`` for the specials, is what a block gives — and what the same rows cut into any blocks give, as the
+    writer cuts a table into blocks and the blocks into the shares of several processes. (A block holding ±∞
+    used to take ``repr``'s notation, ``1e-05`` where the others have ``0.00001``: a table's bytes then
+    depended on where it was cut, so on the number of cores.)"""
+    if rio._orjson is None:
+        pytest.skip("orjson not installed")
+    data = np.ascontiguousarray(data)
+
+    def one(v: float) -> bytes:
+        if np.isnan(v):
+            return b"nan"
+        if np.isinf(v):
+            return b"inf" if v > 0 else b"-inf"
+        return rio._orjson.dumps(v)
+
+    expected = b"".join(b",".join(one(v) for v in row) + b"\n" for row in data.tolist())
+    assert rio._exact_block(data) == expected
+    edges = sorted({min(c, data.shape[0]) for c in cuts} | {0, data.shape[0]})
+    parts = [rio._exact_block(np.ascontiguousarray(data[a:b])) for a, b in zip(edges[:-1], edges[1:])]
+    assert b"".join(parts) == expected
+    back = np.loadtxt(io.BytesIO(expected), delimiter=",", ndmin=2)
+    assert np.array_equal(back, data, equal_nan=True)
+    num = ~np.isnan(data)  # a NaN's sign is not written
+    np.testing.assert_array_equal(np.signbit(back[num]), np.signbit(data[num]))
 
 
 def _nested(block) -> bytes:

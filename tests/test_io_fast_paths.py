@@ -1,7 +1,8 @@
 """rovctl.io's fast paths give what the plain paths give.
 
-* The CSV writer's several-process path (:func:`rovctl.io._write_rows_parallel`): the same bytes as one
-  process (:func:`rovctl.io._write_rows`), and the array itself read back bit for bit.
+* The CSV writer's several-process path (:func:`rovctl.io._write_rows_parallel`, a ring of forked writers): the
+  same bytes as one process (:func:`rovctl.io._write_rows`) however many chunks go round the ring and whatever
+  happens to the children, and the array itself read back bit for bit.
 * :func:`rovctl.io.read_toml`'s cache of parsed texts: the same tables as a fresh parse, never stale.
 """
 
@@ -54,19 +55,45 @@ def test_shares_written_by_forked_children_give_the_one_process_bytes(tmp_path, 
 
 
 @needs_fork
-def test_a_child_that_fails_has_its_share_written_by_the_parent(tmp_path, monkeypatch):
-    """A child that raises leaves with a non-zero code; the parent formats its rows: the same bytes."""
+@pytest.mark.parametrize("processes,block", [(2, 70), (3, 49), (2, 1 << 19)])
+def test_a_ring_of_many_chunks_gives_the_one_process_bytes(tmp_path, monkeypatch, processes, block):
+    """Small chunks (10 and 7 rows of 7 values): the offsets go round the ring hundreds of times; one
+    chunk a process (the default block), once."""
+    a = _table(4_003, seed=3)
+    cols = [f"c{j}" for j in range(a.shape[1])]
+    reference = _one_process(tmp_path, a, cols, monkeypatch)
+    monkeypatch.setattr(rio, "_CSV_WRITE_BLOCK", block)
+    monkeypatch.setattr(rio, "_CSV_PARALLEL_VALUES", 1)
+    monkeypatch.setattr(rio, "_write_processes", lambda: processes)
+    assert rio.write_csv(tmp_path / "many.csv", cols, a).read_bytes() == reference
+
+
+def _breaking_children(monkeypatch, how: str, after: int):
+    """Make every forked writer break the ring at its chunk ``after`` + 1: raise, or die at once."""
+    parent, real, seen = os.getpid(), rio._rows_text, []
+
+    def text(block, fmt):
+        if os.getpid() != parent:
+            seen.append(1)
+            if len(seen) > after:
+                if how == "raise":
+                    raise RuntimeError("a child fails")
+                os._exit(3)  # killed: no Python cleanup, no exception
+        return real(block, fmt)
+
+    monkeypatch.setattr(rio, "_rows_text", text)
+
+
+@needs_fork
+@pytest.mark.parametrize("how,after", [("raise", 0), ("raise", 5), ("die", 0), ("die", 5)])
+def test_a_child_that_fails_or_dies_has_every_row_written_by_the_parent(tmp_path, monkeypatch, how, after):
+    """A child that raises (exit 1) or dies (os._exit) at its first or its sixth chunk, the chunks before it
+    already written: the parent writes the whole table again, the same bytes, nothing left behind."""
     a = _table(6_000, seed=1)
     cols = [f"c{j}" for j in range(a.shape[1])]
     reference = _one_process(tmp_path, a, cols, monkeypatch)
-    parent, real = os.getpid(), rio._write_rows
-
-    def failing_in_children(fh, arr, fmt):
-        if os.getpid() != parent:
-            raise RuntimeError("a child fails")
-        real(fh, arr, fmt)
-
-    monkeypatch.setattr(rio, "_write_rows", failing_in_children)
+    _breaking_children(monkeypatch, how, after)
+    monkeypatch.setattr(rio, "_CSV_WRITE_BLOCK", 700)  # 100 rows a chunk: 60 chunks, 20 a process
     monkeypatch.setattr(rio, "_CSV_PARALLEL_VALUES", 1)
     monkeypatch.setattr(rio, "_write_processes", lambda: 3)
     out = rio.write_csv(tmp_path / "many.csv", cols, a)

@@ -12,7 +12,6 @@ import hashlib
 import json
 import math
 import os
-import shutil
 import tempfile
 import warnings
 from pathlib import Path
@@ -251,33 +250,38 @@ _CSV_WRITE_BLOCK = 1 << 19
 
 def _exact_block(block: np.ndarray) -> bytes:
     """CSV rows of a C-contiguous float64 block, each value in the shortest form that reads back as
-    the same float64 (``0.1``, ``1e-7``, ``-0.0``, ``nan``, ``inf``).
+    the same float64 (``0.1``, ``1e-7``, ``0.00001``, ``-0.0``, ``nan``, ``inf``, ``-inf``).
 
-    orjson formats the values (its shortest round-trip digits are ``repr``'s) as one flat JSON array,
-    ``[a,b,c,d]``; every m-th comma then becomes the newline, in place — a flat array and a byte per
-    row changed, where the rows as nested arrays (``[[a,b],[c,d]]``) needed ``bytes.replace`` of
-    ``"],["`` by ``"\n"`` over the whole text, which took longer than the formatting (the thesis log's
-    97 594 × 106 values in 20 blocks: 0.78 s of replace against 0.66 s of orjson; all its blocks now take
-    1.56 s against 2.28 s, medians of 5 alternated in one process, load ≈ 2.8). JSON has no NaN (orjson writes ``null``): a NaN is formatted as ``0.5`` and its
-    three bytes are overwritten with ``nan``, found by the value's index among the commas. A block
-    holding ±∞ (``null`` in orjson too, and rare) takes the ``repr`` path.
+    orjson formats the values (the shortest round-trip digits, its own choice of notation: ``0.00001``
+    and ``1e-7`` where ``repr`` writes ``1e-05`` and ``1e-07``) as one flat JSON array, ``[a,b,c,d]``;
+    every m-th comma then becomes the newline, in place — a flat array and a byte per row changed, where
+    the rows as nested arrays (``[[a,b],[c,d]]``) needed ``bytes.replace`` of ``"],["`` by ``"\n"`` over
+    the whole text, which took longer than the formatting (the thesis log's 97 594 × 106 values in 20
+    blocks: 0.78 s of replace against 0.66 s of orjson; all its blocks now take 1.56 s against 2.28 s,
+    medians of 5 alternated in one process, load ≈ 2.8). JSON has neither NaN nor ±∞ (orjson writes
+    ``null``): a NaN or +∞ is formatted as ``0.5``, a −∞ as ``-0.5``, and their bytes are overwritten
+    with ``nan``, ``inf``, ``-inf``, found by the value's index among the commas. So every block of a table
+    is written in the one notation, whatever it holds and wherever the table is cut into blocks (or
+    shares of :func:`_write_rows_parallel`). ``repr``'s notation is only the fallback without orjson.
     """
-    if _orjson is None or block.size == 0 or np.isinf(block).any():
+    if block.shape[0] == 0:
+        return b""
+    if _orjson is None or block.size == 0:
         return ("\n".join([",".join(map(repr, row)) for row in block.tolist()]) + "\n").encode()
     m = block.shape[1]
-    nan = np.isnan(block)
-    has_nan = bool(nan.any())
-    if has_nan:
-        block = block.copy()
-        block[nan] = 0.5
+    words = {}
+    if not np.isfinite(block).all():
+        words = {b"nan": np.isnan(block), b"inf": block == np.inf, b"-inf": block == -np.inf}
+        block = np.where(words[b"-inf"], -0.5, np.where(np.isfinite(block), block, 0.5))
     text = np.frombuffer(_orjson.dumps(block.ravel(), option=_orjson.OPT_SERIALIZE_NUMPY), np.uint8).copy()
     commas = np.flatnonzero(text == _COMMA)
-    if has_nan:
-        k = np.flatnonzero(nan.ravel())  # value k starts after comma k − 1 (the first after the "[")
-        start = commas[np.maximum(k - 1, 0)] + 1 if commas.size else np.ones(k.size, np.intp)
-        start[k == 0] = 1
-        for i, c in enumerate(b"nan"):
-            text[start + i] = c
+    for word, where in words.items():
+        k = np.flatnonzero(where.ravel())  # value k starts after comma k − 1 (the first after the "[")
+        if k.size:
+            start = commas[np.maximum(k - 1, 0)] + 1 if commas.size else np.ones(k.size, np.intp)
+            start[k == 0] = 1
+            for i, c in enumerate(word):
+                text[start + i] = c
     text[commas[m - 1::m]] = _NEWLINE
     text[-1] = _NEWLINE  # the closing "]"
     return text[1:].tobytes()
@@ -287,6 +291,8 @@ _COMMA, _NEWLINE = ord(","), ord("\n")
 
 
 def _printf_block(block: np.ndarray, fmt: str) -> bytes:
+    if block.shape[0] == 0:
+        return b""
     row = ",".join([fmt] * block.shape[1])
     return ("\n".join([row % tuple(r) for r in block.tolist()]) + "\n").encode()
 
@@ -294,14 +300,15 @@ def _printf_block(block: np.ndarray, fmt: str) -> bytes:
 def write_csv(path, columns: Sequence[str], data, fmt: str | None = None) -> Path:
     """Write a labelled table atomically (a temporary file renamed into place).
 
-    Every value is written with the fewest digits that read back as the same float64 (Python's
-    ``repr`` digits: ``0.1``, ``1e-7``, ``0.30000000000000004``), so :func:`read_csv_table`,
+    Every value is written with the fewest digits that read back as the same float64 (``repr``'s
+    digits in orjson's notation: ``0.1``, ``0.00001``, ``1e-7``, ``0.30000000000000004``; one notation
+    for the whole table, :func:`_exact_block`), so :func:`read_csv_table`,
     ``np.loadtxt`` or pandas give back the array bit for bit — a log replays to the states it
     logged. NaN is written ``nan``, ±∞ ``inf`` / ``-inf`` (numpy and pandas read both). The rows
     are formatted in blocks (:data:`_CSV_WRITE_BLOCK` values), so memory beyond the array stays
-    bounded. A large table (≥ :data:`_CSV_PARALLEL_VALUES` values) is formatted by this process and
-    forked copies of it at once, one share of the rows each (:func:`_write_rows_parallel`): the same
-    bytes, a quarter less time for the thesis log on two cores.
+    bounded. A large table (≥ :data:`_CSV_PARALLEL_VALUES` values) is formatted and written by this
+    process and forked copies of it at once, in a ring of chunks (:func:`_write_rows_parallel`): the
+    same bytes, whatever the number of processes.
 
     Parameters
     ----------
@@ -323,7 +330,7 @@ def write_csv(path, columns: Sequence[str], data, fmt: str | None = None) -> Pat
     with atomic_write(path, "wb") as fh:
         fh.write((",".join(columns) + "\n").encode())
         if arr.size >= _CSV_PARALLEL_VALUES and _write_processes() > 1:
-            _write_rows_parallel(fh, arr, fmt, Path(path).parent, _write_processes())
+            _write_rows_parallel(fh, arr, fmt, _write_processes())
         else:
             _write_rows(fh, arr, fmt)
     return Path(path)
@@ -348,72 +355,120 @@ def _write_processes() -> int:
     return max(1, min(cores, 4))
 
 
+def _rows_text(block: np.ndarray, fmt: str | None) -> bytes:
+    """The CSV text of a block of rows: the exact digits, or ``fmt``."""
+    return _exact_block(block) if fmt is None else _printf_block(block, fmt)
+
+
 def _write_rows(fh, arr: np.ndarray, fmt: str | None) -> None:
     """The CSV rows of ``arr`` (n, m) into the binary file ``fh``, a block of :data:`_CSV_WRITE_BLOCK` values at a time."""
     rows = max(1, _CSV_WRITE_BLOCK // max(arr.shape[1], 1))
     for a in range(0, arr.shape[0], rows):
-        block = arr[a:a + rows]
-        fh.write(_exact_block(block) if fmt is None else _printf_block(block, fmt))
+        fh.write(_rows_text(arr[a:a + rows], fmt))
 
 
-def _write_rows_parallel(fh, arr: np.ndarray, fmt: str | None, folder: Path, processes: int) -> None:
-    """:func:`_write_rows` with the rows split into ``processes`` shares: each share after the first is formatted
-    by a forked child into a temporary file in ``folder`` while this process formats the first; the shares
-    are then appended in order (``os.copy_file_range``: a copy inside the kernel). A child that fails has its
-    share formatted here instead, so the bytes are the same whatever happens to the children; their files
-    are removed in every case, and an interrupted writer stops its children.
+def _write_rows_parallel(fh, arr: np.ndarray, fmt: str | None, processes: int) -> None:
+    """:func:`_write_rows` by ``processes`` processes at once, this one and forked children, in a ring.
 
-    The children only format (orjson and numpy's elementwise loops) and leave with ``os._exit``: they run
-    no Python cleanup, no atexit handler and no thread of the parent.
+    The rows are cut into chunks of about :data:`_CSV_WRITE_BLOCK` values, as many as a multiple of the
+    process count; process j formats chunks j, j + P, j + 2P, … . A chunk's text goes straight to its place
+    in the file (``os.pwrite``) once the end of the chunk before it is known: each process passes the file
+    offset after its chunk to the next one through a pipe (j → j + 1, the last back to this process, which
+    so learns where the table ends). The bytes are written once — no share file, no copy of one into the
+    other (the 2-process thesis log: ≈ 0.15 s of ``copy_file_range`` less) — no process is ever more than
+    one chunk ahead of the ring, and memory beyond the array is one chunk's text per process.
+
+    A child that fails or dies breaks the ring: whoever reads from it sees the end of its pipe (or, writing
+    to it, a broken pipe) and leaves, down to this process, which then stops the children and writes every
+    row itself — the same bytes whatever happens to the children. An interrupted writer stops its children.
+    The children only format and write (orjson, numpy's elementwise loops, ``pwrite``) and leave with
+    ``os._exit``: they run no Python cleanup, no atexit handler and no thread of the parent.
     """
-    cuts = np.linspace(0, arr.shape[0], processes + 1).astype(int).tolist()
-    children = []  # (pid, temporary path, first row, end row)
+    fh.flush()
+    fd, start, n = fh.fileno(), fh.tell(), arr.shape[0]
+    per = max(1, _CSV_WRITE_BLOCK // max(arr.shape[1], 1))
+    chunks = -(-max(-(-n // per), 1) // processes) * processes
+    cuts = np.linspace(0, n, chunks + 1).astype(int).tolist()
+    pipes = [os.pipe() for _ in range(processes)]  # pipe j: process j → process j + 1 (mod P)
+    children, end = [], None
     try:
-        for a, b in zip(cuts[1:-1], cuts[2:]):
-            fd, tmp = tempfile.mkstemp(prefix=".rows.", suffix=".tmp", dir=folder)
+        for j in range(1, processes):
             pid = os.fork()
-            if pid == 0:  # the child: format its share, then leave at once
+            if pid == 0:  # a child: its chunks of the ring, then leave at once
                 code = 1
                 try:
-                    with os.fdopen(fd, "wb") as out:
-                        _write_rows(out, arr[a:b], fmt)
+                    _close_pipes(pipes, keep=(pipes[j - 1][0], pipes[j][1]))
+                    _ring_share(fd, arr, fmt, cuts, j, processes, pipes[j - 1][0], pipes[j][1], start)
                     code = 0
                 finally:
                     os._exit(code)
-            os.close(fd)
-            children.append((pid, tmp, a, b))
-        _write_rows(fh, arr[:cuts[1]], fmt)
-        fh.flush()
-        while children:
-            pid, tmp, a, b = children[0]
-            _, status = os.waitpid(pid, 0)
-            if os.waitstatus_to_exitcode(status) == 0:
-                _append_file(fh, tmp)
-            else:  # the child failed: its share is written here
-                _write_rows(fh, arr[a:b], fmt)
-                fh.flush()
-            children.pop(0)
-            os.unlink(tmp)
-    finally:
-        for pid, tmp, _, _ in children:  # interrupted: stop and reap the children left, remove their files
-            with contextlib.suppress(OSError):
-                os.kill(pid, 9)
+            children.append(pid)
+        _close_pipes(pipes, keep=(pipes[-1][0], pipes[0][1]))
+        with contextlib.suppress(BrokenPipeError):  # a child left: the ring is broken
+            end = _ring_share(fd, arr, fmt, cuts, 0, processes, pipes[-1][0], pipes[0][1], start)
+        if end is None:  # write every row here
+            _stop_children(children)
+            os.ftruncate(fd, start)
+            fh.seek(start)
+            _write_rows(fh, arr, fmt)
+        else:
+            for pid in children:
                 os.waitpid(pid, 0)
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
+            fh.seek(end)  # the writer takes up the table's end (pwrite moves no file position)
+        children = []
+    finally:
+        _stop_children(children)
+        _close_pipes(pipes, keep=())
 
 
-def _append_file(fh, src: str) -> None:
-    """Append the file ``src`` to the flushed binary file ``fh`` (in the kernel where the platform can)."""
-    with open(src, "rb") as f:
-        size, done = os.fstat(f.fileno()).st_size, 0
-        with contextlib.suppress(AttributeError, OSError):  # no copy_file_range: the copy below does it all
-            while done < size and (n := os.copy_file_range(f.fileno(), fh.fileno(), size - done)) > 0:
-                done += n
-        fh.seek(0, os.SEEK_END)  # the buffered writer takes up the descriptor's new end
-        if done < size:
-            f.seek(done)
-            shutil.copyfileobj(f, fh, 1 << 20)
+def _ring_share(fd: int, arr: np.ndarray, fmt: str | None, cuts: list, j: int, processes: int, prev: int,
+                nxt: int, start: int) -> int | None:
+    """Process ``j``'s chunks of :func:`_write_rows_parallel`'s ring: each formatted, then written at the
+    offset read from ``prev`` (``start`` for the first chunk), the offset after it passed on to ``nxt``.
+    Returns, for j = 0, the offset after the last chunk (the table's end), read from ``prev``; None where
+    the ring broke (the end of ``prev``: a process before this one left)."""
+    for c in range(j, len(cuts) - 1, processes):
+        text = _rows_text(arr[cuts[c]:cuts[c + 1]], fmt)
+        at = start if c == 0 else _read_offset(prev)
+        if at is None:
+            return None
+        done = 0
+        while done < len(text):
+            done += os.pwrite(fd, memoryview(text)[done:], at + done)
+        os.write(nxt, (at + len(text)).to_bytes(8, "little"))  # ≤ PIPE_BUF bytes: one atomic write
+    return _read_offset(prev) if j == 0 else None
+
+
+def _read_offset(r: int) -> int | None:
+    """The next file offset from the ring's pipe ``r``; None at its end (its writer left)."""
+    data = b""
+    while len(data) < 8:
+        part = os.read(r, 8 - len(data))
+        if not part:
+            return None
+        data += part
+    return int.from_bytes(data, "little")
+
+
+def _close_pipes(pipes: list, keep: tuple) -> None:
+    """Close every end of ``pipes`` but those in ``keep`` (each closed once: a closed end is set to -1)."""
+    for i, ends in enumerate(pipes):
+        pipes[i] = tuple(e if e in keep or e < 0 else _closed(e) for e in ends)
+
+
+def _closed(fd: int) -> int:
+    with contextlib.suppress(OSError):
+        os.close(fd)
+    return -1
+
+
+def _stop_children(children: list) -> None:
+    """Kill and reap the forked writers left."""
+    for pid in children:
+        with contextlib.suppress(OSError):
+            os.kill(pid, 9)
+        with contextlib.suppress(OSError):
+            os.waitpid(pid, 0)
 
 
 def _csv_rows(path: Path):
