@@ -258,8 +258,9 @@ def _floored_pinv_diag(R):
     return np.where(in_null, np.inf, diag)
 
 
-def _correlation_time(res, n_dof, max_lag):
-    """Integrated autocorrelation time of the residuals, in samples (1 for white residuals).
+def correlation_time(res, n_dof, max_lag):
+    """Integrated autocorrelation time of the residuals, in samples (1 for white residuals); the
+    equation-error fit's (here) and the output-error fit's (:mod:`rovctl.studies.output_error`).
 
     τ_int = 1 + 2 Σ_k ρ(k) per DOF equation, summed while ρ(k) > 0 up to ``max_lag`` (the initial
     positive sequence, Geyer 1992), averaged over the DOFs. Smoothing correlates the residuals
@@ -320,7 +321,7 @@ def _fit(R_aug, residuals, n_rows, theta_nom_s, lam, threshold, names, n_dof, ma
         est[idx] += np.linalg.solve(G, g_all[idx])
         res = residuals(est)
         dof = max(n_rows - idx.size, 1)
-        tau_int = _correlation_time(res, n_dof, max_lag)
+        tau_int = correlation_time(res, n_dof, max_lag)
         sigma2 = float(res @ res) / dof * tau_int  # effective variance of correlated residuals
         rel = np.sqrt(sigma2 * _floored_pinv_diag(R[:, idx]))
         # ties (e.g. two infinite errors) fix the later parameter first: w before the restoring
@@ -594,7 +595,7 @@ def identify(log_columns: Sequence[str], log_data, model, holdout: float = 0.2, 
     with np.errstate(divide="ignore", invalid="ignore"):
         rel_change = np.where(theta_nom != 0, (theta - theta_nom) / np.abs(theta_nom), np.nan)
     resid_std = np.sqrt(np.mean((res.reshape(-1, n_dof) * sigma_d[None, :]) ** 2, axis=0))
-    del z, res
+    z = res = None  # the log's states and residuals are not needed beyond here (the closures above hold z)
 
     # ---- hold-out: free simulation of the identified model -------------------------------------------
     ks = k_split

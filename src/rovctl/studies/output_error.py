@@ -66,6 +66,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import InputError
+from .identify import correlation_time
 from ..vessel.model import kinematics_matrix, wrap_angle
 from ..vessel.params import NU_NAMES, STATE_NAMES
 
@@ -536,27 +537,6 @@ def _select(F, names, threshold):
     return free, reasons
 
 
-def _correlation_time(R):
-    """Integrated autocorrelation time (samples) of residual columns (initial positive sequence,
-    Geyer 1992), averaged over the columns."""
-    taus = []
-    n = R.shape[0]
-    for d in range(R.shape[1]):
-        r = R[:, d] - R[:, d].mean()
-        c0 = float(r @ r)
-        if c0 <= 0:
-            taus.append(1.0)
-            continue
-        tau = 1.0
-        for k in range(1, min(200, n - 1) + 1):
-            rho = float(r[:-k] @ r[k:]) / c0
-            if rho <= 0:
-                break
-            tau += 2.0 * rho
-        taus.append(tau)
-    return float(np.mean(taus))
-
-
 def identify_output_error(log_columns, log_data, model, holdout: float = 0.2, segment: int = 10,
                           max_step: float = 0.05, max_iter: int = 40, tol: float = 1e-10,
                           inputs: str = "auto", source=None, compiled: bool = True, initial=None,
@@ -721,7 +701,7 @@ def identify_output_error(log_columns, log_data, model, holdout: float = 0.2, se
     cov_gn = s2 * Zt
     # scores per segment: u_i = Z_sᵀ g_s,i + Z_θᵀ g_θ,i; clusters of whole segments
     u_seg = np.einsum("kap,ka->kp", Zs, ev["g_s"]) + ev["g_t"] @ Zt
-    tau_int = _correlation_time(r_ok)
+    tau_int = correlation_time(r_ok, r_ok.shape[1], 200)
     n_per = max(1, int(math.ceil(max(10.0 * tau_int, 1.0) / prob.L)))
     n_cl = int(math.ceil(prob.Ns / n_per))
     u_cl = np.add.reduceat(u_seg, np.arange(0, prob.Ns, n_per), axis=0)
