@@ -138,3 +138,28 @@ def test_row_log_keeps_every_row_through_growth(n_max):
         k += 5
     assert log.data.shape[0] == -(-n_max // 5) * 5  # never beyond the bound in whole chunks
     assert np.array_equal(log.rows(n_max)[:, 0], np.arange(n_max))
+
+
+def test_the_sx_step_s_c_loses_every_pointer_test_and_mx_c_keeps_its_own(tmp_path):
+    """:func:`rovctl.vessel.codegen._unchecked_pointers`: the toy step's generated C reads every input nonzero
+    behind ``arg[i]? … : 0`` and writes every output nonzero behind ``if (res[i]!=0)`` (counted from CasADi's
+    own C, the reference); after the edit none is left and each read or write is still there, unguarded. MX
+    code (which passes NULL between its own calls) comes back unchanged; the loop of the edited SX step is
+    checked value for value above (:func:`test_chunk_loop_equals_the_step_sample_by_sample`)."""
+    import re
+
+    from rovctl.vessel.codegen import _unchecked_pointers, generate
+
+    sx_c = generate([_toy()], "toy_sx", tmp_path)[0].read_text()
+    reads = len(re.findall(r"arg\[\d+\]\? arg\[\d+\]\[\d+\] : 0", sx_c))
+    writes = len(re.findall(r"if \(res\[\d+\]!=0\) res\[\d+\]\[\d+\]=", sx_c))
+    assert reads >= 9 and writes >= 7  # z, u, a, b: 3 + 2 + 4 + 1 reads at least once; 3 + 4 outputs
+    out = _unchecked_pointers(sx_c)
+    assert not re.search(r"arg\[\d+\] *\?|res\[\d+\] *!= *0", out)
+    assert len(re.findall(r"=arg\[\d+\]\[\d+\]|[^?] arg\[\d+\]\[\d+\]", out)) >= 1
+    assert len(re.findall(r"\bres\[\d+\]\[\d+\]=", out)) == writes
+    z = ca.MX.sym("z", 3)
+    inner = _toy()
+    mx = ca.Function("toy_mx", [z], [inner(z, ca.DM.zeros(2), ca.DM.eye(2), 1.0)[0]])
+    mx_c = generate([mx, inner], "toy_mx", tmp_path / "mx")[0].read_text()
+    assert _unchecked_pointers(mx_c) == mx_c
