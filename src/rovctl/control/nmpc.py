@@ -151,6 +151,8 @@ PLAN_ATTITUDE_LIMIT = 0.8
 #: bounds; the same QP converges in 8–9 robust iterations (docs/nmpc.md §3). Samples whose first QP converges
 #: never take this path, so their runs are unchanged.
 RETRY_ROBUST = True
+#: ``info["at_bound"]`` counts the healthy thrusters whose u_0 is within this of a bound, N
+AT_BOUND_TOL = 1e-3
 #: factor on the surge-velocity weight in underactuated mode (q_u = 100 → 2000 s²/m² with
 #: mpc/default.toml: the along-path speed's weight once x and y have none; first 300 s of the AUV
 #: survey with 0.3 m/s at 45°: cross-track RMS 0.074 m against 0.129 m with factor 1)
@@ -494,19 +496,19 @@ class NMPCController:
         ``"thrust"``: :meth:`step` returns the five thruster forces, N.
     info : dict
         After each step: ``solve_time_s``, ``status``, ``iterations``, ``failed``, ``at_bound``
-        (healthy thrusters whose u_0 is within 1e-3 N of a bound), ``cost`` (J at the returned
-        solution), ``qp_iterations`` (inner QP-solver iterations of "rti"; 0 from the compiled
+        (healthy thrusters whose u_0 is within :data:`AT_BOUND_TOL` of a bound), ``cost`` (J at the
+        returned solution), ``qp_iterations`` (inner QP-solver iterations of "rti"; 0 from the compiled
         real-time iteration, whose C does not report them), and for "rti" the
         split of the time into ``preparation_time_s`` (linearisation along the shifted trajectory)
         and ``feedback_time_s`` (the QP; with the one-call compiled RTI the whole call, and the
         preparation NaN); ``solve_time_s`` is the whole ``step``.
     thruster_names : tuple of str
     u_min, u_max : ndarray, shape (5,)
-        Current force bounds, N.
+        Current force bounds, N (read-only arrays: :meth:`set_failed` replaces them).
     plan_x : ndarray, shape (N + 1, 12)
-        Predicted states of the last solution.
+        Predicted states of the last solution (None before the first step; made when first read).
     plan_u : ndarray, shape (N, 5)
-        Planned thruster forces of the last solution, N.
+        Planned thruster forces of the last solution, N (likewise).
     """
 
     outputs = "thrust"
@@ -567,6 +569,7 @@ class NMPCController:
         self._P0, self._psi_lin = self._terminal_weight(linearization)
         self._P0_under = self._terminal_weight(linearization, underactuated=True)[0]
         self._build_problem()
+        self._tmpl = None  # the constant parts of the bounds and parameters (_templates)
         self._failed: tuple = ()
         self.underactuated = False
         self.set_failed(failed)
@@ -588,9 +591,9 @@ class NMPCController:
         """Forget the previous solution (the next step starts cold); u_prev is the applied input."""
         self._w = None
         self._t_prev = None
-        self.u_prev = np.zeros(self.nu) if u_prev is None else np.clip(np.asarray(u_prev, float), self.u_min, self.u_max)
-        self.plan_x = None
-        self.plan_u = None
+        self.u_prev = np.zeros(self.nu) if u_prev is None else np.clip(np.asarray(u_prev, float).ravel(), self.u_min,
+                                                                           self.u_max)
+        self._plan_w = self._plan_xu = None  # the last solution, and plan_x, plan_u made from it (_plan)
         self.info = {"solve_time_s": 0.0, "status": "not started", "iterations": 0, "failed": False,
                      "at_bound": 0, "cost": float("nan")}
         self.n_failures = 0
@@ -607,17 +610,20 @@ class NMPCController:
         if self.generalised:
             if names:
                 raise InputError("generalised actuation has no thrusters to fail", key="failed")
-            self.u_min, self.u_max = -self._tau_max, self._tau_max.copy()
+            u_min, u_max = -self._tau_max, self._tau_max.copy()
         else:
-            self.u_min, self.u_max = force_bounds(self.model.params, names)
+            u_min, u_max = force_bounds(self.model.params, names)
+        # read-only, so that they change only by rebinding, which :meth:`_templates` sees
+        self.u_min, self.u_max = _frozen(u_min), _frozen(u_max)
         self._failed = tuple(self.model.params.thruster(n).name for n in names)
         healthy = np.array([n not in self._failed for n in self.thruster_names])
-        self._healthy = healthy
-        self._Tpinv = self._target_pinv()
+        self._healthy = _frozen(healthy)
+        self._Tpinv = _frozen(self._target_pinv())
         if hasattr(self, "u_prev"):
             # a failed thruster gives no force from now on, whatever it gave before
             self.u_prev = np.clip(self.u_prev, self.u_min, self.u_max)
             if self._w is not None:
+                self._plan()  # plan_x, plan_u of the last solution as it was, before its inputs are clipped here
                 for k in range(self.L.N):
                     self._w[self.L.u(k)] = np.clip(self._w[self.L.u(k)], self.u_min, self.u_max)
                 # the old plan's states were flown with the lost thruster: linearise the next QP
@@ -631,7 +637,7 @@ class NMPCController:
         if flag != self.underactuated and self._w is not None:
             self._reinitialise = True
         self.underactuated = flag
-        self._Tpinv = self._target_pinv()
+        self._Tpinv = _frozen(self._target_pinv())
 
     def _target_pinv(self) -> np.ndarray:
         """T_W⁺ = (W T)⁺ W over the healthy thrusters, (m, 6): the thrust target's weighted least squares.
@@ -661,6 +667,32 @@ class NMPCController:
             raise InputError(f"the disturbance must be 6 finite numbers, got {d}", key="disturbance")
         self.disturbance = self._E @ (self._E.T @ d) if self.config.disturbance == "force" else np.zeros(6)
         self._external_disturbance = True
+
+    @property
+    def plan_x(self) -> np.ndarray | None:
+        """Predicted states x_0 … x_N of the last solution, (N + 1, 12); None before the first step."""
+        return self._plan()[0]
+
+    @property
+    def plan_u(self) -> np.ndarray | None:
+        """Planned thruster forces u_0 … u_{N−1} of the last solution, (N, m), N; None before the first step."""
+        return self._plan()[1]
+
+    def _plan(self) -> tuple:
+        """(plan_x, plan_u), made from the last solution when first asked for after a step (a closed loop that
+        reads only u pays nothing for them)."""
+        if self._plan_xu is None:
+            w = self._plan_w
+            if w is None:
+                return None, None
+            L = self.L
+            n = L.N * (L.nz + L.nu)  # where z_N starts
+            stages = w[:n].reshape(L.N, -1)
+            plan_x = np.empty((L.N + 1, 12))
+            plan_x[: L.N] = stages[:, :12]
+            plan_x[L.N] = w[n: n + 12]
+            self._plan_xu = plan_x, stages[:, L.nz:].copy()
+        return self._plan_xu
 
     @property
     def failed(self) -> tuple:
@@ -696,7 +728,7 @@ class NMPCController:
         if not fused:
             self._estimate_disturbance(shift, x)
         w_guess = self._shifted(shift, x)
-        if self._reinitialise and np.all(np.isfinite(x)):
+        if self._reinitialise and _all_finite(x):
             # after a failed solve the shifted states may be far off (an unconverged QP): linearise
             # along a simulation of the shifted inputs from the measured state instead
             w_guess = self._rollout(x, w_guess)
@@ -706,7 +738,7 @@ class NMPCController:
         self._phase_times = [0.0, 0.0]
         retried = False
         try:
-            if not (np.all(np.isfinite(par)) and np.all(np.isfinite(w_guess))):
+            if not (_all_finite(par) and _all_finite(w_guess)):
                 raise _SolveFailure("non-finite state, reference or warm start")
             try:
                 w_sol, status, iters, cost = self._checked_solve(w_guess, par)
@@ -730,19 +762,16 @@ class NMPCController:
             _LOG.warning("NMPC solve failed at t = %.3f s (%s); applying the shifted previous solution", t, status)
         self._reinitialise = failed
         if failed:
-            w_sol = w_guess if np.all(np.isfinite(w_guess)) else self._cold_start(np.nan_to_num(x))
-        u = np.clip(w_sol[self.L.u(0)], self.u_min, self.u_max)
+            w_sol = w_guess if _all_finite(w_guess) else self._cold_start(np.nan_to_num(x))
+        L = self.L
+        u = w_sol[L.u(0)].clip(self.u_min, self.u_max)
         self._w = w_sol
         self._t_prev = float(t)
         self._x_prev = x.copy()
         self.u_prev = u.copy()
-        L = self.L
-        nb = L.nz + L.nu
-        stages = w_sol[: L.N * nb].reshape(L.N, nb)
-        self.plan_x = np.vstack([stages[:, :12], w_sol[L.N * nb:][None, :12]])
-        self.plan_u = stages[:, L.nz:].copy()
-        tol = 1e-3
-        at = self._healthy & ((u <= self.u_min + tol) | (u >= self.u_max - tol))
+        self._plan_w, self._plan_xu = w_sol, None
+        tm = self._templates()
+        at = sum(h and (v <= lo or v >= hi) for h, v, lo, hi in zip(tm.healthy, u.tolist(), tm.at_lo, tm.at_hi))
         self.info = {
             "solve_time_s": time.perf_counter() - t0,
             "status": status,
@@ -752,7 +781,7 @@ class NMPCController:
             "feedback_time_s": self._phase_times[1],
             "failed": bool(failed),
             "retried": bool(retried),
-            "at_bound": int(at.sum()),
+            "at_bound": at,
             "cost": float(cost),
             "disturbance": self.disturbance.copy(),
         }
@@ -760,7 +789,7 @@ class NMPCController:
 
     def _checked_solve(self, w_guess, par, robust: bool = False):
         w_sol, status, iters, cost = self._solve(w_guess, par, robust)
-        if not np.all(np.isfinite(w_sol)):
+        if not _all_finite(w_sol):
             raise _SolveFailure(f"non-finite solution ({status})")
         return w_sol, status, iters, cost
 
@@ -768,7 +797,7 @@ class NMPCController:
         """Whether the own estimator updates d̂ at this sample: a regular period since the last solve."""
         if self.config.disturbance != "force" or self._external_disturbance:
             return False
-        return shift == 1 and self._x_prev is not None and bool(np.all(np.isfinite(x)))
+        return shift == 1 and self._x_prev is not None and _all_finite(x)
 
     def _estimate_disturbance(self, shift: int, x) -> None:
         """d̂ from the one-step prediction error (:func:`disturbance_step_function`), once per period."""
@@ -1023,8 +1052,29 @@ class NMPCController:
         for name, v in (("eta_d", eta_d), ("eta_dot_d", eta_dot_d), ("nu_d", nu_d)):
             if v.size != 6:
                 raise InputError(f"{name} must have 6 entries, got {v.size}", key=f"ref.{name}")
-        return np.concatenate([x, self.u_prev, eta_d, eta_dot_d, nu_d, self._Tpinv.ravel(order="F"),
-                               self.u_min, self.u_max, self.disturbance, [float(self.underactuated)]])
+        # [x, u_applied, η_d, η̇_d, ν_d, T⁺ (column-major), u_min, u_max, d̂, underactuated]: the constant
+        # entries from the template, the others written in
+        t = self._templates()
+        par = t.par.copy()
+        par[t.p_x] = x
+        par[t.p_u] = self.u_prev
+        par[t.p_eta_d] = eta_d
+        par[t.p_eta_dot_d] = eta_dot_d
+        par[t.p_nu_d] = nu_d
+        par[t.p_d] = self.disturbance
+        return par
+
+    def _templates(self) -> _Templates:
+        """The constant parts of the bounds and the parameter vector (:class:`_Templates`), built again
+        whenever what they are made of has been rebound: the force bounds and T_W⁺ (:meth:`set_failed`,
+        :meth:`set_underactuated`; read-only arrays, so they change only by rebinding), the index arrays,
+        the underactuated flag."""
+        t = self._tmpl
+        if (t is None or t.u_min is not self.u_min or t.u_max is not self.u_max or t.Tpinv is not self._Tpinv
+                or t.iu is not self._iu or t.iatt is not self._iatt or t.underactuated != self.underactuated
+                or t.healthy_mask is not self._healthy):
+            t = self._tmpl = _Templates.of(self)
+        return t
 
     def _steps_since(self, t: float) -> int:
         if self._t_prev is None:
@@ -1049,15 +1099,18 @@ class NMPCController:
             return self._cold_start(x)
         L = self.L
         nb = L.nz + L.nu
-        stages = self._w[: L.N * nb].reshape(L.N, nb)
-        zN = self._w[L.N * nb:]
-        new = stages.copy()
+        n = L.N * nb  # where z_N starts
+        w = self._w
+        new = np.empty_like(w)
+        new[: n - shift * nb] = w[shift * nb: n]
+        new[n:] = w[n:]
+        stages = new[:n].reshape(L.N, nb)  # a view
         if shift > 0:
-            new[: L.N - shift] = stages[shift:]
-            new[L.N - shift:, : L.nz] = zN
-            new[L.N - shift:, L.nz:] = stages[-1, L.nz:]
-        new[:, L.nz:] = np.clip(new[:, L.nz:], self.u_min, self.u_max)
-        return np.concatenate([new.ravel(), zN])
+            stages[L.N - shift:, : L.nz] = w[n:]
+            stages[L.N - shift:, L.nz:] = w[n - L.nu: n]
+        u = stages[:, L.nz:]
+        u.clip(self.u_min, self.u_max, out=u)
+        return new
 
     def _rollout(self, x, w) -> np.ndarray:
         """w with its states replaced by a simulation of its inputs from x (no gaps)."""
@@ -1073,24 +1126,24 @@ class NMPCController:
         return np.concatenate([stages.ravel(), zs[-1]])
 
     def _bounds(self, x) -> tuple[np.ndarray, np.ndarray]:
-        L = self.L
-        lbx = np.full(L.nw, -np.inf)
-        ubx = np.full(L.nw, np.inf)
-        z0 = np.concatenate([x, self.u_prev]) if self.augmented else x
-        lbx[L.z(0)] = z0
-        ubx[L.z(0)] = z0
-        lbx[self._iu] = np.tile(self.u_min, L.N)
-        ubx[self._iu] = np.tile(self.u_max, L.N)
+        """(lbx, ubx) of w: z_0 fixed to the measurement, u_min ≤ u_k ≤ u_max, the attitude envelope,
+        the rate limit on u_0 (the bounds on u come from :meth:`_templates`)."""
+        t = self._templates()
+        lbx, ubx = t.lbx.copy(), t.ubx.copy()
+        if self.augmented:
+            lbx[t.z0] = ubx[t.z0] = np.concatenate([x, self.u_prev])
+        else:
+            lbx[t.z0] = ubx[t.z0] = x
         # the attitude envelope; widened to the measured attitude (plus 0.1 rad) if the vehicle is outside
         # it, so that the QP stays feasible
-        att = np.tile(np.maximum(PLAN_ATTITUDE_LIMIT, np.abs(x[3:5]) + 0.1), L.N)
-        lbx[self._iatt] = -att
-        ubx[self._iatt] = att
+        att = np.maximum(PLAN_ATTITUDE_LIMIT, np.abs(x[3:5]) + 0.1)
+        lbx[t.iatt_stages] = -att  # (φ, θ) of every stage 1…N
+        ubx[t.iatt_stages] = att
         if self.rate_limit is not None and not self.augmented:
             # |u_0 − u_applied| ≤ ρ dt as a box on u_0, kept inside the force bounds
             step = self.rate_limit * self.config.dt
-            lbx[L.u(0)] = np.clip(self.u_prev - step, self.u_min, self.u_max)
-            ubx[L.u(0)] = np.clip(self.u_prev + step, self.u_min, self.u_max)
+            lbx[t.u0] = np.clip(self.u_prev - step, self.u_min, self.u_max)
+            ubx[t.u0] = np.clip(self.u_prev + step, self.u_min, self.u_max)
         return lbx, ubx
 
     # ---- solvers ------------------------------------------------------------------------------------
@@ -1194,24 +1247,26 @@ class NMPCController:
         x_prev = self._x_prev if self._x_prev is not None else np.zeros(12)
         alpha = self._fused_alpha
         self._phase_times[0] = float("nan")  # one call: no separate preparation time
-        for _ in range(self.config.iterations):
+        iterations = self.config.iterations
+        for i in range(iterations):
             t0 = time.perf_counter()
-            try:
-                w_next, c, d, _, _ = fused(w, par, lbx, ubx, x_prev, self.u_prev, alpha)
+            try:  # every input given (1-D float arrays already: no conversion, see NativeFunction.call_first)
+                w_next, c, d, _, _ = fused.call_first(w, par, lbx, ubx, x_prev, self.u_prev, alpha)
             except RuntimeError:
                 raise _SolveFailure(f"{self.config.qp_solver}: the compiled QP did not converge") from None
             self._phase_times[1] += time.perf_counter() - t0
             w = w_next.ravel().copy()
-            cost = float(c.ravel()[0])
+            cost = c.item()
             if alpha > 0:
                 self.disturbance = d.ravel().copy()
-                par = par.copy()
-                par[self._pslices["d"]] = self.disturbance
+                if i + 1 < iterations:  # the next iteration's p holds the new d̂
+                    par = par.copy()
+                    par[self._pslices["d"]] = self.disturbance
                 alpha = self._fused_alpha = 0.0  # once per sample
-            if not np.all(np.isfinite(w)):
+            if not _all_finite(w):
                 raise _SolveFailure(f"{self.config.qp_solver} returned non-finite numbers")
         self._fused_alpha = 0.0
-        return w, f"{self.config.qp_solver}: compiled", self.config.iterations, cost
+        return w, f"{self.config.qp_solver}: compiled", iterations, cost
 
     def _solve_rti(self, w_guess, par, lbx, ubx, robust: bool = False):
         if self._fused_rti() is not None and not robust:
@@ -1293,3 +1348,65 @@ class NMPCController:
 
 class _SolveFailure(RuntimeError):
     """A solve that did not deliver a usable solution."""
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """Whether every entry of ``a`` is finite: ``np.isfinite(a).all()`` counted by ``np.count_nonzero``, which
+    has none of a ufunc reduction's set-up (≈ 2 µs less per call, five calls a sample)."""
+    return np.count_nonzero(np.isfinite(a)) == a.size
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """``a`` made read-only (returned)."""
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class _Templates:
+    """What the bounds and the parameter vector of every sample share, built from one controller's force
+    bounds, T_W⁺, index arrays and underactuated flag (kept for :meth:`NMPCController._templates` to compare):
+    ``lbx``, ``ubx`` with the bounds on u_0 … u_{N−1} and ±∞ elsewhere, ``par`` with T_W⁺, u_min, u_max and
+    the flag in place and zeros elsewhere (all read-only: copied, then written in), and the slices and
+    index arrays the samples write through."""
+
+    u_min: np.ndarray
+    u_max: np.ndarray
+    Tpinv: np.ndarray
+    iu: np.ndarray
+    iatt: np.ndarray
+    underactuated: bool
+    lbx: np.ndarray
+    ubx: np.ndarray
+    par: np.ndarray
+    healthy_mask: np.ndarray
+    healthy: tuple  # of bool, and the thresholds of ``info["at_bound"]``: u ≤ u_min + tol or u ≥ u_max − tol
+    at_lo: tuple
+    at_hi: tuple
+    z0: slice  # z_0 in w
+    u0: slice  # u_0 in w
+    iatt_stages: np.ndarray  # (N, 2): φ, θ of z_1 … z_N in w
+    p_x: slice  # the entries of the parameter vector that change every sample
+    p_u: slice
+    p_eta_d: slice
+    p_eta_dot_d: slice
+    p_nu_d: slice
+    p_d: slice
+
+    @classmethod
+    def of(cls, ctrl: NMPCController) -> _Templates:
+        L, ps = ctrl.L, ctrl._pslices
+        lbx = np.full(L.nw, -np.inf)
+        ubx = np.full(L.nw, np.inf)
+        lbx[ctrl._iu] = np.tile(ctrl.u_min, L.N)
+        ubx[ctrl._iu] = np.tile(ctrl.u_max, L.N)
+        par = np.zeros(ctrl._np)
+        par[ps["T_pinv"]] = ctrl._Tpinv.ravel(order="F")
+        par[ps["u_min"]] = ctrl.u_min
+        par[ps["u_max"]] = ctrl.u_max
+        par[ps["underactuated"]] = float(ctrl.underactuated)
+        return cls(ctrl.u_min, ctrl.u_max, ctrl._Tpinv, ctrl._iu, ctrl._iatt, bool(ctrl.underactuated),
+                   _frozen(lbx), _frozen(ubx), _frozen(par), ctrl._healthy, tuple(ctrl._healthy.tolist()),
+                   tuple((ctrl.u_min + AT_BOUND_TOL).tolist()), tuple((ctrl.u_max - AT_BOUND_TOL).tolist()),
+                   L.z(0), L.u(0), ctrl._iatt.reshape(-1, 2),
+                   ps["x"], ps["u_applied"], ps["eta_d"], ps["eta_dot_d"], ps["nu_d"], ps["d"])
