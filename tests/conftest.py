@@ -110,7 +110,14 @@ def restoring_vector(params, phi, th):
     R = rot_zyx(phi, th, 0.0)  # g(η) does not depend on ψ
     fg = R.T @ np.array([0.0, 0.0, params.W])
     fb = R.T @ np.array([0.0, 0.0, -params.B])
-    return -np.concatenate([fg + fb, np.cross(params.r_g, fg) + np.cross(params.r_b, fb)])
+    return -np.concatenate([fg + fb, cross3(params.r_g, fg) + cross3(params.r_b, fb)])
+
+
+def cross3(a, b):
+    """a × b of two 3-vectors, component by component: the products and differences np.cross forms (the
+    same bits), without its axis handling, which was most of the scipy references' time (this runs at
+    every right-hand-side evaluation of the DOP853 integrations below: ≈ 10⁵ per 40 s log)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 class ThesisNumpy:

@@ -90,10 +90,16 @@ def test_thruster_chain_reproduces_the_mapping_bug(params):
 
 
 def test_lateral_failure_zeroes_its_force():
-    over = {"scenario": {"duration": 40.0}, "faults": {"lateral_failure_time": 20.0}}
-    r = run(load_scenario(SC / "survey.toml", overrides=over))
+    # the shipped lateral-failure survey (the thruster fails at 300 s), flown to 20 s past the failure: its
+    # compiled loop is the one tests/test_engines.py builds for the whole mission (the duration is not in the
+    # step), where a failure at another time on survey.toml would compile a loop of its own (≈ 12 s of gcc)
+    sc = load_scenario(SC / "survey_lateral_failure.toml", overrides={"scenario": {"duration": 320.0}})
+    assert sc.faults.failures == (("lateral", 300.0),)
+    t_fail = 300.0
+    r = run(sc)
     t, u = r.column("t"), r.column("u_lateral")
-    assert np.all(u[t >= 20.0] == 0.0) and np.any(u[t < 20.0] != 0.0)
+    assert t[-1] > t_fail + 10.0
+    assert np.all(u[t >= t_fail] == 0.0) and np.any(u[t < t_fail] != 0.0)
 
 
 def test_extends_merges_the_base(tmp_path):
@@ -173,9 +179,19 @@ def test_utm_scenario_runs_in_a_local_frame():
 
 
 def test_nmpc_on_observer_estimate_runs():
-    """`state = "observer"` with the NMPC: the controller flies on the EKF's estimate."""
-    over = {"scenario": {"duration": 20.0}, "controller": {"type": "nmpc", "state": "observer"}}
-    r = run(load_scenario(SC / "thesis_experiment.toml", overrides=over))
+    """`state = "observer"` with the NMPC: the controller flies on the EKF's estimate.
+
+    The survey's NMPC (its real-time iteration is the library the NMPC survey tests and scripts build; the
+    sea trial's would be ≈ 18 s of gcc for this test alone) measured as in the sea trial: the
+    [sensors] table of scenarios/thesis_experiment.toml (x y z ψ u r at 2 Hz, 0.2 m position noise, drop-outs)."""
+    import tomllib
+
+    with open(SC / "thesis_experiment.toml", "rb") as fh:
+        sea_trial_sensors = tomllib.load(fh)["sensors"]
+    over = {"scenario": {"duration": 20.0}, "controller": {"type": "nmpc", "state": "observer"},
+            "sensors": sea_trial_sensors}
+    r = run(load_scenario(SC / "survey.toml", overrides=over))
+    assert r.scenario.sensors.dt == 0.5 and r.scenario.sensors.std_vector()[0] == 0.2
     assert "x_hat" in r.columns and not r.metrics["diverged"]
     err = np.abs(r.column("x_hat") - r.column("x"))
     assert np.nanmax(err) < 2.0  # the estimate follows the true position (0.2 m noise, 2 Hz)
