@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from conftest import STATES, TAUS, integrate_zoh_scipy, multisine_tau, random_times, write_log
+from conftest import STATES, TAUS, integrate_zoh_scipy, random_times, write_log
 from rovctl import InputError
 from rovctl.plotting import plot_dof_panels
-from rovctl.studies.replay import compare, parse_x0, read_log, replay_log, write_replay
+from rovctl.studies.replay import compare, parse_x0, replay_log, write_replay
 
 
 def test_replay_matches_scipy_on_60s_excitation(excitation_log, model):

@@ -21,7 +21,7 @@ from rovctl.config import Schema, choice, integer, list_of, number, path, string
 from rovctl.errors import InputError
 from rovctl.io import dump_toml, read_toml
 from rovctl.vessel.params import load_vessel
-from rovctl.mission.scenario import DOCS_BEGIN, DOCS_END, load_scenario, schema_markdown, scenario_to_dict
+from rovctl.mission.scenario import DOCS_BEGIN, DOCS_END, load_scenario, schema_markdown
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
@@ -171,7 +171,7 @@ def test_bad_vessel_values_are_one_line_errors(tmp_path, capsys, mutate, key):
         load_vessel(p)
     assert e.value.source == str(p) and e.value.key == key
     scen = tmp_path / "s.toml"
-    scen.write_text(f'[scenario]\nduration = 5.0\nmodel = "v.toml"\n[initial]\neta = [0, 0, 5, 0, 0, 0]\n')
+    scen.write_text('[scenario]\nduration = 5.0\nmodel = "v.toml"\n[initial]\neta = [0, 0, 5, 0, 0, 0]\n')
     err = _one_line_error(capsys, ["run", str(scen), "--out", str(tmp_path / "out"), "--no-plots", "--quiet"])
     assert str(scen) in err and "scenario.model" in err and key in err
     assert not (tmp_path / "out").exists()

@@ -5,8 +5,6 @@ the thruster chain, fault injection, survey bookkeeping, and bad scenario files.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np

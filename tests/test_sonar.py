@@ -3,7 +3,6 @@
 import math
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
 import pytest
 

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from rovctl.cli import main
-from rovctl.io import dump_toml, read_csv_table, read_toml
+from rovctl.io import dump_toml, read_toml
 from rovctl.vessel.params import load_vessel
 from rovctl.mission.scenario import load_scenario
 from rovctl.mission.simulate import Recorder, preflight, run

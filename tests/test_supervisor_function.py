@@ -17,7 +17,7 @@ import pytest
 
 from rovctl.guidance import hold_reference
 from rovctl.guidance.reference import REFERENCE_SIZE, reference_vector
-from rovctl.mission.supervisor import (CONDITIONS, EVENTS, MODES, SUPERVISOR_STATE, Supervisor,
+from rovctl.mission.supervisor import (CONDITIONS, MODES, SUPERVISOR_STATE, Supervisor,
                                        SupervisorConfig, initial_state, supervisor_step_function)
 
 DT = 0.1
