@@ -117,14 +117,30 @@ def test_ctrl_c_keeps_the_runs_done_stops_the_workers_and_the_campaign_resumes(t
     import time
 
     path = _write_campaign(tmp_path, runs=12)
-    out = tmp_path / "out"
+    out, gate = tmp_path / "out", tmp_path / "started"
+    gate.mkdir()
+    # the command's runs: a stand-in (forked workers inherit it). The first four runs to start take 0.25 s, every
+    # later one two minutes: the campaign cannot finish before the interrupt however slowly this test is scheduled
+    # (with 0.25 s runs a loaded machine let all twelve finish first, and no worker was left to see)
     script = textwrap.dedent(f"""
-        import sys
+        import os, sys, time
         sys.path.insert(0, {os.path.dirname(os.path.abspath(__file__))!r})
-        from test_campaign import slow_run
+        from test_campaign import cheap_run
         from rovctl.cli import main
         import rovctl.studies.campaign as c
-        c._default_run_fn = slow_run  # the command's runs: a stand-in (forked workers inherit it)
+
+        def held_run(scenario_path, overrides, seed):
+            k = 0
+            while True:  # this run's place in the order the runs started: the first free file name
+                try:
+                    os.close(os.open(os.path.join({str(gate)!r}, str(k)), os.O_CREAT | os.O_EXCL))
+                    break
+                except FileExistsError:
+                    k += 1
+            time.sleep(0.25 if k < 4 else 120.0)
+            return cheap_run(scenario_path, overrides, seed)
+
+        c._default_run_fn = held_run
         sys.exit(main(["campaign", {str(path)!r}, "--out", {str(out)!r}, "--workers", "2", "--no-progress"]))
     """)
     proc = subprocess.Popen([sys.executable, "-c", script], stderr=subprocess.PIPE, text=True)
@@ -145,7 +161,7 @@ def test_ctrl_c_keeps_the_runs_done_stops_the_workers_and_the_campaign_resumes(t
     time.sleep(0.2)
     assert not any(os.path.exists(f"/proc/{pid}") and _alive(pid) for pid in children)  # none left behind
     n = len(read_results(out / "results.csv")[1])
-    assert 2 <= n < 12
+    assert 2 <= n <= 4  # the four quick runs at most
     run_campaign(path, out, run_fn=cheap_run, workers=2, progress=False)
     run_campaign(path, tmp_path / "ref", run_fn=cheap_run, workers=0, progress=False)
     assert (out / "results.csv").read_bytes() == (tmp_path / "ref" / "results.csv").read_bytes()
