@@ -102,6 +102,33 @@ def test_a_child_that_fails_or_dies_has_every_row_written_by_the_parent(tmp_path
 
 
 @needs_fork
+def test_a_fork_that_fails_leaves_the_table_to_this_process(tmp_path, monkeypatch):
+    """The second of three forks fails (no memory, no process left): the child already forked is stopped and
+    this process writes every row — the same bytes, no process left behind."""
+    a = _table(3_000, seed=4)
+    cols = [f"c{j}" for j in range(a.shape[1])]
+    reference = _one_process(tmp_path, a, cols, monkeypatch)
+    real_fork, forked = os.fork, []
+
+    def fork():
+        if forked:
+            raise BlockingIOError(11, "Resource temporarily unavailable")
+        pid = real_fork()
+        if pid:
+            forked.append(pid)
+        return pid
+
+    monkeypatch.setattr(os, "fork", fork)
+    monkeypatch.setattr(rio, "_CSV_WRITE_BLOCK", 700)
+    monkeypatch.setattr(rio, "_CSV_PARALLEL_VALUES", 1)
+    monkeypatch.setattr(rio, "_write_processes", lambda: 3)
+    assert rio.write_csv(tmp_path / "many.csv", cols, a).read_bytes() == reference
+    assert len(forked) == 1
+    with pytest.raises(ChildProcessError):  # reaped
+        os.waitpid(forked[0], os.WNOHANG)
+
+
+@needs_fork
 def test_a_printf_format_is_split_the_same_way(tmp_path, monkeypatch):
     a = _table(5_000, seed=2)[:, :2]
     a[~np.isfinite(a)] = 0.0

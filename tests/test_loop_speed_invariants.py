@@ -163,3 +163,12 @@ def test_the_sx_step_s_c_loses_every_pointer_test_and_mx_c_keeps_its_own(tmp_pat
     mx = ca.Function("toy_mx", [z], [inner(z, ca.DM.zeros(2), ca.DM.eye(2), 1.0)[0]])
     mx_c = generate([mx, inner], "toy_mx", tmp_path / "mx")[0].read_text()
     assert _unchecked_pointers(mx_c) == mx_c
+
+
+def test_a_step_with_another_output_count_is_refused():
+    """A third output of the step would be written through the NULL the library's caller passes for it (the
+    step's C does not test its pointers): refused before anything is built."""
+    z, u, a, b = ca.SX.sym("z", 3), ca.SX.sym("u", 2), ca.SX.sym("a", 2, 2), ca.SX.sym("b")
+    step = ca.Function("toy3", [z, u, a, b], [z, z[0:2], b])
+    with pytest.raises(ValueError, match="3 outputs"):
+        chunk_loop("test_toy3", step, 4)

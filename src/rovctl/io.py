@@ -12,7 +12,9 @@ import hashlib
 import json
 import math
 import os
+import signal
 import tempfile
+import threading
 import warnings
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
@@ -389,36 +391,63 @@ def _write_rows_parallel(fh, arr: np.ndarray, fmt: str | None, processes: int) -
     per = max(1, _CSV_WRITE_BLOCK // max(arr.shape[1], 1))
     chunks = -(-max(-(-n // per), 1) // processes) * processes
     cuts = np.linspace(0, n, chunks + 1).astype(int).tolist()
-    pipes = [os.pipe() for _ in range(processes)]  # pipe j: process j → process j + 1 (mod P)
-    children, end = [], None
-    try:
-        for j in range(1, processes):
-            pid = os.fork()
-            if pid == 0:  # a child: its chunks of the ring, then leave at once
-                code = 1
-                try:
-                    _close_pipes(pipes, keep=(pipes[j - 1][0], pipes[j][1]))
-                    _ring_share(fd, arr, fmt, cuts, j, processes, pipes[j - 1][0], pipes[j][1], start)
-                    code = 0
-                finally:
-                    os._exit(code)
-            children.append(pid)
-        _close_pipes(pipes, keep=(pipes[-1][0], pipes[0][1]))
-        with contextlib.suppress(BrokenPipeError):  # a child left: the ring is broken
-            end = _ring_share(fd, arr, fmt, cuts, 0, processes, pipes[-1][0], pipes[0][1], start)
-        if end is None:  # write every row here
+    pipes, children, end = [], [], None
+    with _RING_LOCK:  # one ring at a time per process: another thread's ring must not inherit this one's pipes
+        try:
+            for _ in range(processes):  # pipe j: process j → process j + 1 (mod P)
+                pipes.append(os.pipe())
+            for j in range(1, processes):
+                if not _fork_ring_child(children, fd, arr, fmt, cuts, j, processes, pipes, start):
+                    break  # no fork (no memory, no process left): this process writes every row
+            else:
+                _close_pipes(pipes, keep=(pipes[-1][0], pipes[0][1]))
+                with contextlib.suppress(BrokenPipeError):  # a child left: the ring is broken
+                    end = _ring_share(fd, arr, fmt, cuts, 0, processes, pipes[-1][0], pipes[0][1], start)
+            if end is None:  # write every row here
+                _stop_children(children)
+                os.ftruncate(fd, start)
+                fh.seek(start)
+                _write_rows(fh, arr, fmt)
+            else:
+                while children:
+                    os.waitpid(children[0], 0)
+                    children.pop(0)
+                fh.seek(end)  # the writer takes up the table's end (pwrite moves no file position)
+        finally:
             _stop_children(children)
-            os.ftruncate(fd, start)
-            fh.seek(start)
-            _write_rows(fh, arr, fmt)
-        else:
-            for pid in children:
-                os.waitpid(pid, 0)
-            fh.seek(end)  # the writer takes up the table's end (pwrite moves no file position)
-        children = []
+            _close_pipes(pipes, keep=())
+
+
+#: held while a ring of :func:`_write_rows_parallel` runs
+_RING_LOCK = threading.Lock()
+
+
+def _fork_ring_child(children: list, fd: int, arr: np.ndarray, fmt: str | None, cuts: list, j: int, processes: int,
+                     pipes: list, start: int) -> bool:
+    """Fork process ``j`` of the ring (its pid appended to ``children``); False if the fork failed. SIGINT is
+    blocked across the fork, so that an interrupt cannot reach the child before it is inside its ``try`` (where
+    it would run the caller's code on) nor the parent before it has recorded the child."""
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if hasattr(signal, "pthread_sigmask") else None
+    try:
+        try:
+            pid = os.fork()
+        except OSError:
+            return False
+        if pid == 0:  # the child: its chunks of the ring, then leave at once
+            code = 1
+            try:
+                if mask is not None:
+                    signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+                _close_pipes(pipes, keep=(pipes[j - 1][0], pipes[j][1]))
+                _ring_share(fd, arr, fmt, cuts, j, processes, pipes[j - 1][0], pipes[j][1], start)
+                code = 0
+            finally:
+                os._exit(code)
+        children.append(pid)
+        return True
     finally:
-        _stop_children(children)
-        _close_pipes(pipes, keep=())
+        if mask is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def _ring_share(fd: int, arr: np.ndarray, fmt: str | None, cuts: list, j: int, processes: int, prev: int,
@@ -463,12 +492,14 @@ def _closed(fd: int) -> int:
 
 
 def _stop_children(children: list) -> None:
-    """Kill and reap the forked writers left."""
-    for pid in children:
+    """Kill and reap the forked writers left, each taken off ``children`` once reaped (never signalled twice)."""
+    while children:
+        pid = children[-1]
         with contextlib.suppress(OSError):
             os.kill(pid, 9)
         with contextlib.suppress(OSError):
             os.waitpid(pid, 0)
+        children.pop()
 
 
 def _csv_rows(path: Path):

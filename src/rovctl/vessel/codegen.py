@@ -59,7 +59,7 @@ CFLAGS = ("-std=c99", "-Wall", "-Werror", "-O2", "-shared", "-fPIC")
 #: SIMD code at all, so no operation can be regrouped into lanes (GCC does not reassociate without
 #: ``-ffast-math`` anyway; the thesis step runs 0.3 % fewer instructions without it).
 LOOP_CFLAGS = ("-std=c99", "-O2", "-shared", "-fPIC", "-fvisibility=hidden", "-fno-math-errno", "-fno-plt",
-               "-fno-tree-vectorize")
+               "-fno-tree-vectorize", "-ffp-contract=off")
 
 
 @functools.lru_cache(maxsize=1)
@@ -394,13 +394,14 @@ def _unchecked_pointers(src: str) -> str:
     :func:`_chunk_driver` never passes NULL to the step (its own caller's NULL becomes a buffer of zeros or
     a scratch row, which is what CasADi's convention means), so the tests go: the same reads and writes, the
     same values. SX code only: MX code passes NULL between its own calls (structural zeros), so a chunk loop
-    of an MX step keeps its tests. C of another shape (calls between generated functions, a test left after
-    the edit: a CasADi this was not written for) is returned as it was — slower, never wrong.
+    of an MX step keeps its tests, and so does C in which one generated function passes NULL to another
+    (``arg[k]=0;``). C of another shape (a test left after the edit: a CasADi this was not written for) is
+    returned as it was — slower, never wrong.
     """
     import re
 
-    if re.search(r"\b(arg|res)1\b", src):
-        return src
+    if re.search(r"\b(arg|res)1\b", src) or re.search(r"\b(arg|res)\[\d+\]=0;", src):
+        return src  # MX code, or functions that pass NULL to one another
     out = re.sub(r"arg\[(\d+)\]\? arg\[\1\]\[(\d+)\] : 0", r"arg[\1][\2]", src)
     out = re.sub(r"if \(res\[(\d+)\]!=0\) (res\[\1\]\[\d+\]=)", r"\2", out)
     if re.search(r"arg\[\d+\] *\?|res\[\d+\] *!= *0", out):
@@ -492,7 +493,7 @@ ROVCTL_EXPORT int {name}_chunk_work(casadi_int *sz_arg, casadi_int* sz_res, casa
   casadi_int a, r, i, w;
   *sz_arg = 0; *sz_res = 0; *sz_iw = 0; *sz_w = 0;
 {sz}
-  *sz_arg += {n_in}; *sz_res += {n_out}; *sz_w += 2 * NZ + NC + NK + NS;
+  *sz_arg += {n_in} + 2; *sz_res += {n_out}; *sz_w += 2 * NZ + NC + NK + NS;  /* + 2: the invariant reads from a + 2 */
   return 0;
 }}
 
@@ -567,6 +568,9 @@ def chunk_loop(name: str, step: ca.Function, chunk: int, pre: ca.Function | None
     module's source (the driver, the C's edits) and the flags (the CPU's among them), with its signature beside
     it (:func:`load_native`).
     """
+    if step.n_out() != 2 or (pre is not None and pre.n_out() != 1):
+        raise ValueError(f"chunk_loop needs step -> (z_next, row) and pre -> carry; {step.name()} has {step.n_out()} "
+                         f"outputs" + (f", {pre.name()} {pre.n_out()}" if pre is not None else ""))
     flags = loop_cflags()
     key = {"step": hashlib.sha256(step.serialize().encode()).hexdigest(), "chunk": int(chunk),
            "pre": hashlib.sha256(pre.serialize().encode()).hexdigest() if pre is not None else None,
