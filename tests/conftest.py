@@ -280,3 +280,27 @@ SURVEY_VALUE_CHANGES = {
     ("current",): {"current": {"speed": 0.0, "direction_deg": 200.0, "speed_std": 0.05, "direction_std_deg": 10.0}},
     ("sensors", "sonar", "dropout_probability"): {"sensors": {"sonar": {"dropout_probability": 0.0}}},
 }
+
+
+def assert_value_fields_leave_the_step_s_graph(path, loop_cls, kind: str, structural: dict) -> None:
+    """Each field of :data:`SURVEY_VALUE_CHANGES` changed on the scenario at ``path`` leaves both the compiled
+    loop's ``warm_key`` and the serialised digest of the period step ``loop_cls`` composes (what its library is
+    compiled from) as they are, while the ``structural`` override changes the digest — otherwise the digest
+    would be no witness. Shared by the survey family's and the mission family's tests."""
+    import hashlib
+
+    from rovctl.mission import compiled
+    from rovctl.mission.scenario import load_scenario
+    from rovctl.mission.simulate import _assemble
+
+    def digest(scenario) -> str:
+        step = loop_cls.__new__(loop_cls).compose(_assemble(scenario, native=False))
+        return hashlib.sha256(step.serialize().encode()).hexdigest()
+
+    base = load_scenario(path)
+    base_digest, base_key = digest(base), compiled.warm_key(base, kind, loop_cls.CHUNK)
+    for field, over in SURVEY_VALUE_CHANGES.items():
+        changed = load_scenario(path, overrides=over)
+        assert compiled.warm_key(changed, kind, loop_cls.CHUNK) == base_key, field
+        assert digest(changed) == base_digest, f"{field} changes the compiled step's graph"
+    assert digest(load_scenario(path, overrides=structural)) != base_digest

@@ -118,16 +118,6 @@ def test_the_same_scenario_again_loads_its_library_without_building_the_step(mon
     assert compiled.warm_key(other, "survey", compiled.SurveyLoop.CHUNK) != key
 
 
-def _step_digest(scenario) -> str:
-    import hashlib
-
-    from rovctl.mission import compiled
-    from rovctl.mission.simulate import _assemble
-
-    step = compiled.SurveyLoop.__new__(compiled.SurveyLoop).compose(_assemble(scenario, native=False))
-    return hashlib.sha256(step.serialize().encode()).hexdigest()
-
-
 def test_value_fields_change_the_step_s_values_not_its_graph():
     """``warm_key`` leaves out the survey fields that enter the step only as values, so a campaign sample
     loads the library without building the step. That is right only if each such field leaves the step's
@@ -136,12 +126,8 @@ def test_value_fields_change_the_step_s_values_not_its_graph():
     must change it — otherwise the digest would not be a witness."""
     from rovctl.mission import compiled
 
+    from conftest import assert_value_fields_leave_the_step_s_graph
+
     assert set(SURVEY_VALUE_CHANGES) == set(compiled.SURVEY_VALUE_FIELDS)
-    path = ROOT / "scenarios" / "survey.toml"
-    base = load_scenario(path)
-    base_digest, base_key = _step_digest(base), compiled.warm_key(base, "survey", compiled.SurveyLoop.CHUNK)
-    for field, over in SURVEY_VALUE_CHANGES.items():
-        changed = load_scenario(path, overrides=over)
-        assert compiled.warm_key(changed, "survey", compiled.SurveyLoop.CHUNK) == base_key, field
-        assert _step_digest(changed) == base_digest, f"{field} changes the compiled step's graph"
-    assert _step_digest(load_scenario(path, overrides={"survey": {"size": [24.0, 12.0]}})) != base_digest
+    assert_value_fields_leave_the_step_s_graph(ROOT / "scenarios" / "survey.toml", compiled.SurveyLoop, "survey",
+                                               {"survey": {"size": [24.0, 12.0]}})

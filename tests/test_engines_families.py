@@ -169,16 +169,6 @@ def test_python_in_the_loop_stays_python_and_the_engine_flag_forces_python():
     assert run(short, engine="python").metrics["engine"] == "python"
 
 
-def _mission_step_digest(scenario) -> str:
-    import hashlib
-
-    from rovctl.mission.compiled import MissionLoop
-    from rovctl.mission.simulate import _assemble
-
-    step = MissionLoop.__new__(MissionLoop).compose(_assemble(scenario, native=False))
-    return hashlib.sha256(step.serialize().encode()).hexdigest()
-
-
 @pytest.mark.parametrize("name", ["thesis_experiment", "identification"])
 def test_value_fields_change_the_mission_step_s_values_not_its_graph(name):
     """``warm_key`` leaves the value fields out for the mission family too (a campaign's sample that changes
@@ -188,15 +178,9 @@ def test_value_fields_change_the_mission_step_s_values_not_its_graph(name):
     measurement law; the manoeuvre's phases) must change it, or the digest would be no witness."""
     from rovctl.mission import compiled
 
-    from conftest import SURVEY_VALUE_CHANGES
+    from conftest import assert_value_fields_leave_the_step_s_graph
 
-    path = ROOT / "scenarios" / f"{name}.toml"
-    base = load_scenario(path)
-    base_digest, base_key = _mission_step_digest(base), compiled.warm_key(base, "mission", compiled.MissionLoop.CHUNK)
-    for field, over in SURVEY_VALUE_CHANGES.items():
-        changed = load_scenario(path, overrides=over)
-        assert compiled.warm_key(changed, "mission", compiled.MissionLoop.CHUNK) == base_key, field
-        assert _mission_step_digest(changed) == base_digest, f"{field} changes the compiled step's graph"
     structural = ({"sensors": {"noise_std": {"x": 0.5}}} if name == "thesis_experiment"
                   else {"excitation": {"seed": 4}})
-    assert _mission_step_digest(load_scenario(path, overrides=structural)) != base_digest
+    assert_value_fields_leave_the_step_s_graph(ROOT / "scenarios" / f"{name}.toml", compiled.MissionLoop, "mission",
+                                               structural)
