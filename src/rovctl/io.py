@@ -338,10 +338,10 @@ def write_csv(path, columns: Sequence[str], data, fmt: str | None = None) -> Pat
     return Path(path)
 
 
-#: values from which :func:`write_csv` formats the rows in several processes. Measured here (2 cores, quiet,
-#: median of 5, one process against two): 2.6 e5 values 62 against 75 ms, 1.0 e6 240 against 243 ms (the fork
-#: and the appended copy cost what the second core saves), the default survey's 2.5 e6 532 against 469 ms, the
-#: thesis log's 1.0 e7 2.54 against 1.89 s (the write and the fsync stay serial)
+#: values from which :func:`write_csv` formats the rows in several processes. Measured here (2 cores, load ≈ 3,
+#: median of 7, one process against the ring of two, 2026-12-17): 2.6 e5 values 31 against 34 ms, 1.0 e6 105 against
+#: 136 ms (the fork and the ring's hand-overs cost what the second core saves), 2.5 e6 312 against 299 ms, the
+#: thesis log's 1.0 e7 1.23 against 0.89 s (the fsync stays serial)
 _CSV_PARALLEL_VALUES = 1 << 21
 
 
