@@ -38,8 +38,8 @@ lateral_failure = {{ probability = 0.5 }}
 controller = {{ each = ["mrac", "nmpc"] }}
 
 [summary]
-criteria = {{ survey_complete = true, min_altitude = {{ min = 1.0 }} }}
-worst_metric = "min_altitude"
+criteria = {{ mission_complete = true, min_altitude_m = {{ min = 1.0 }} }}
+worst_metric = "min_altitude_m"
 worst_is = "low"
 n_worst = 3
 """
@@ -57,9 +57,9 @@ def cheap_run(scenario_path: str, overrides: dict, seed: int) -> dict:
     failed_lateral = "lateral_failure_time" in overrides.get("faults", {})
     alt = 2.0 - 3.0 * speed + 0.2 * rng.standard_normal() - (0.3 if failed_lateral else 0.0)
     return {
-        "min_altitude": alt,
-        "cross_track_rms": 0.1 + speed + 0.01 * rng.random(),
-        "survey_complete": alt > 0.9,
+        "min_altitude_m": alt,
+        "cross_track_rms_m": 0.1 + speed + 0.01 * rng.random(),
+        "mission_complete": alt > 0.9,
         "controller_was": overrides["controller"]["type"],
         "observer_rms_error": {"x": 0.1 * speed, "psi": 0.01},  # nested: flattened to columns
         "wall_time_s": time.perf_counter(),  # differs every time: must stay out of results.csv
@@ -103,7 +103,7 @@ def test_one_row_per_run_and_failed_runs_recorded(reference):
     spec = {s.run_id: s for s in run_specs(load_campaign(path))}
     for r in ok:
         m = cheap_run("", spec[int(r["run_id"])].overrides, int(r["seed"]))
-        assert float(r["min_altitude"]) == m["min_altitude"]  # repr round trip: exact
+        assert float(r["min_altitude_m"]) == m["min_altitude_m"]  # repr round trip: exact
     assert summary["runs_done"] == 12 and summary["runs_failed"] == len(failed)
     for f in ("summary.json", "success.png", "metrics.png", "worst.png", "timings.csv"):
         assert (out / f).is_file()
@@ -119,7 +119,7 @@ def test_success_rate_follows_criteria(reference):
     path, out, summary = reference
     _, rows = read_results(out / "results.csv")
     expected = sum(
-        r["status"] == "ok" and r["survey_complete"] == "true" and float(r["min_altitude"]) >= 1.0 for r in rows.values()
+        r["status"] == "ok" and r["mission_complete"] == "true" and float(r["min_altitude_m"]) >= 1.0 for r in rows.values()
     )
     assert summary["runs_successful"] == expected
     assert summary["success_rate"] == pytest.approx(expected / 12)
@@ -216,8 +216,25 @@ def test_different_campaign_in_same_folder_refused(reference, tmp_path):
     out = tmp_path / "out"
     run_campaign(path, out, run_fn=cheap_run, workers=0, progress=False, max_runs=2)
     path.write_text(CAMPAIGN.format(runs=12).replace("seed = 2007", "seed = 1"))
-    with pytest.raises(InputError, match="different campaign"):
+    with pytest.raises(InputError, match=r"different campaign \(the seed\); use another --out"):
         run_campaign(path, out, run_fn=cheap_run, workers=0, progress=False)
+
+
+def test_a_moved_campaign_file_is_named_as_the_reason(tmp_path):
+    """The same campaign, its file moved to another folder (the base scenario named by the same absolute path):
+    the record names the scenario relative to the campaign file, so the folder is refused, and the line says
+    that this is why (not a changed seed or dimension)."""
+    path = _write_campaign(tmp_path)
+    scenario = json.dumps(str(tmp_path / "scenario.toml"))
+    path.write_text(CAMPAIGN.format(runs=12).replace('"scenario.toml"', scenario))
+    out = tmp_path / "out"
+    run_campaign(path, out, run_fn=cheap_run, workers=0, progress=False, max_runs=2)
+    moved = tmp_path / "elsewhere" / "c.toml"
+    moved.parent.mkdir()
+    moved.write_text(path.read_text())
+    with pytest.raises(InputError, match=r"different campaign \(the campaign file's place beside its base scenario "
+                                         r"\(it was .*c"):
+        run_campaign(moved, out, run_fn=cheap_run, workers=0, progress=False)
 
 
 BAD = [

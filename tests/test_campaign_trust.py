@@ -12,6 +12,7 @@ from) but does not fly it; one test flies real, 2-s runs end to end.
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import os
 import shutil
@@ -262,15 +263,16 @@ def test_bad_output_folder_is_one_line_before_any_work(tmp_path, no_flight, caps
 
 
 def test_mathtext_in_names_is_drawn_literally(tmp_path, monkeypatch, capsys):
-    """A campaign name and a metric name that are broken mathtext: the plots are still written."""
+    """A campaign name and a metric name that are broken mathtext: the plots are still written. (A summary can
+    only rank by a metric of rovctl.mission.metrics.METRICS; the stand-in's broken name reaches the metrics plot.)"""
     name = r"bad $\frac{$ x"
     metric = r"cost $\frac{$ N"
 
     def run(scenario_path, overrides, seed):
-        return {metric: float(seed % 7), "mission_complete": True}
+        return {metric: float(seed % 7), "min_altitude_m": 2.0 - 0.1 * (seed % 5), "mission_complete": True}
 
     monkeypatch.setattr(simulate, "run_sampled", run)
-    extra = f"\n[summary]\nworst_metric = {json.dumps(metric)}\n"
+    extra = '\n[summary]\nworst_metric = "min_altitude_m"\nworst_is = "low"\n'
     camp = _survey_campaign(tmp_path, extra, runs=3, name=name)
     out = tmp_path / "out"
     assert cli(capsys, camp, "--out", out, "--workers", "0")[0] == 0
@@ -331,6 +333,15 @@ BAD_INPUT = [
     ("binary results.csv", _BASE, (), _corrupt("results.csv", b"\xff\xfe\x00\x89"), "results.csv"),
     ("binary timings.csv", _BASE, (), _corrupt("timings.csv", b"\xff\xfe\x00\x89"), "timings.csv"),
     ("record of an older rovctl", _BASE, (), _older_record, "campaign.json: written by an older rovctl"),
+    # a name no run has would fail every run (a criterion finds no value) or rank none, after the whole campaign
+    ("misspelt criterion", _BASE + "[summary]\ncriteria = { min_altitud_m = { min = 1.0 } }\n", (), None,
+     "summary.criteria.min_altitud_m: unknown metric 'min_altitud_m' (did you mean 'min_altitude_m'?)"),
+    ("misspelt worst_metric", _BASE + '[summary]\nworst_metric = "min_altitud_m"\n', (), None,
+     "summary.worst_metric: unknown metric 'min_altitud_m' (did you mean 'min_altitude_m'?)"),
+    ("criterion on a timing", _BASE + "[summary]\ncriteria = { wall_time_s = { max = 60.0 } }\n", (), None,
+     "summary.criteria.wall_time_s: 'wall_time_s' measures the machine"),
+    ("timing pattern of no metric", _BASE + 'timing_metrics = ["solve_tme_*"]\n', (), None,
+     "campaign.timing_metrics[0]: 'solve_tme_*' matches no metric"),
 ]
 
 
@@ -386,3 +397,20 @@ def test_run_specifications_are_not_listed_up_front(tmp_path):
     # the set-up may hold a list of pending run ids (≈ 36 B each) and constant overhead, not the
     # specifications (≈ 1.8 kB each): a factor 10 separates the two with room on both sides
     assert peak["bytes"] < listed / 10, (peak["bytes"], listed)
+
+
+def test_every_results_column_a_summary_may_name_is_accepted(tmp_path):
+    """The check does not refuse what a real run writes: every column of results.csv from a run of the
+    default survey (metrics flattened, the events counted) is a name the summary may use, and the
+    shipped campaigns load."""
+    from rovctl.mission.metrics import metric_columns
+    from rovctl.studies.campaign import _check_metric_names
+
+    row = simulate.run_sampled(ROOT / "scenarios" / "survey.toml", {"scenario": {"duration": 5.0}}, 1)
+    flat = campaign_mod._flatten(row)
+    names = [n for n in flat if not any(fnmatch.fnmatchcase(n, p) for p in campaign_mod._DEFAULT_TIMING)]
+    assert "thrust_effort_by_thruster_Ns.lateral" in names and "min_altitude_m" in names
+    _check_metric_names({n: True for n in names}, names[0], campaign_mod._DEFAULT_TIMING, [], tmp_path / "c.toml")
+    assert all(any(fnmatch.fnmatchcase(n, c) for c in metric_columns()) for n in names)
+    for path in sorted((ROOT / "campaigns").glob("*.toml")):
+        load_campaign(path)

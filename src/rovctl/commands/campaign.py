@@ -69,9 +69,10 @@ def run(args) -> int:
         progress=not args.no_progress,
     )
     rate = summary["success_rate"]
+    # "successful": a finished run that meets the [summary] criteria; "raised an error": it did not finish
     print(
-        f"{summary['runs_done']}/{summary['runs_planned']} runs done, {summary['runs_failed']} failed, "
-        f"success rate {'n/a' if rate is None else f'{100 * rate:.1f} %'}; "
+        f"{summary['runs_done']}/{summary['runs_planned']} runs done ({summary['runs_failed']} raised an error), "
+        f"{summary['runs_successful']} successful: success rate {'n/a' if rate is None else f'{100 * rate:.1f} %'}; "
         f"{args.out / 'results.csv'}, {args.out / 'summary.json'}"
     )
     return 0

@@ -9,9 +9,76 @@ from .scenario import Scenario
 from .supervisor import MODES, Supervisor, SupervisorConfig
 from ..vessel.model import wrap_angle
 
+__all__ = ["METRICS", "METRIC_TABLES", "compute_metrics", "effort_metrics", "metric_columns", "sonar_metrics"]
+
+#: every figure a run's ``metrics.json`` can hold, and what it measures: the schema of metrics.json, which a
+#: campaign's criteria and ranking are checked against before any run (a misspelt name would otherwise fail every
+#: run in silence). Figures that do not apply to a run are left out of it (the survey's for a waypoint mission,
+#: the thrusters' with generalised actuation, the solve times without a solver). tests/test_metrics_registry.py
+#: flies every family and holds its metrics to this table.
+METRICS: dict[str, str] = {
+    # the mission's verdict (every figure from the truth: true state, true seabed)
+    "mission_complete": "the mission did its job: every line or waypoint flown, not aborted, not diverged, "
+                        "a survey's coverage target met (true/false)",
+    "incomplete_reason": "why not, in words (empty when complete)",
+    "waypoints_total": "waypoints, or a survey's lines, of the mission",
+    "waypoints_reached": "of those, reached or flown",
+    "aborted": "the supervisor aborted the mission (true/false)",
+    "abort_reason": "why (empty when not aborted)",
+    "events": "the supervisor's mode changes (time, from, to, reason); in a campaign, supervisor_events counts them",
+    "safe_time_s": "time in the supervisor's safe state, s",
+    "diverged": "the plant's state became non-finite (true/false)",
+    "duration_s": "simulated time flown, s",
+    # tracking
+    "rms_position_error_m": "RMS of |p − p_d|, the true position against the reference, m",
+    "max_position_error_m": "largest |p − p_d|, m",
+    "rms_heading_error_rad": "RMS of the wrapped ψ − ψ_d, rad",
+    "max_heading_error_rad": "largest |ψ − ψ_d|, rad",
+    # a survey's figures
+    "cross_track_rms_m": "RMS of the true cross-track error on the lines, m",
+    "cross_track_max_m": "largest |cross-track error| on the lines, m",
+    "cross_track_rms_est_m": "RMS of the cross-track error the controller believed (the observer's estimate), m",
+    "altitude_rms_error_m": "RMS of the true altitude over the true seabed against its reference, on the lines, m",
+    "min_altitude_m": "lowest true altitude on the lines, m",
+    "min_altitude_all_m": "lowest true altitude over the whole run (negative: hit the seabed), m",
+    "on_line_fraction": "fraction of the samples flown on a line",
+    "off_map_fraction": "fraction of the samples off the seabed map (true altitude unknown there)",
+    "coverage_fraction": "fraction of the survey rectangle the camera imaged (from the logged true poses)",
+    "sonar_pings": "sonar pings flown",
+    "sonar_dropouts": "beams lost to random drop-outs",
+    "sonar_dropout_fraction": "of the beams pinged, the fraction lost",
+    "sensor_dropouts": "drop-outs of the navigation sensors",
+    "observer_rms_error": "RMS of the observer's estimate against the true state, per state (SI units, rad)",
+    # actuation
+    "saturation_fraction": "fraction of the samples with a thruster at its bound",
+    "at_bound_fraction": "fraction of the thrusters (generalised: of the DOFs) at a bound, averaged over the samples",
+    "thrust_effort_Ns": "Σ over thrusters of ∫|u_j| dt, N·s",
+    "thrust_effort_by_thruster_Ns": "∫|u_j| dt per thruster, N·s",
+    "mean_thrust_N": "Σ_j |u_j| averaged over the run, N",
+    "force_effort_Ns": "∫(|τ_X| + |τ_Y| + |τ_Z|) dt of the applied force, N·s",
+    "moment_effort_Nms": "∫(|τ_K| + |τ_M| + |τ_N|) dt of the applied moment, N·m·s",
+    "solver_failures": "controller solves that failed (the NMPC's fallback applied)",
+    # the machine's (a campaign writes them to timings.csv, not results.csv)
+    "solve_time_median_ms": "median wall time of a controller solve, ms",
+    "solve_time_p95_ms": "95th percentile of the solve times, ms",
+    "solve_time_max_ms": "longest solve, ms",
+    "wall_time_s": "the run's wall time, without a one-off compile, s",
+    "real_time_factor": "simulated seconds per wall second",
+    "loop_time_s": "wall time of the closed loop alone, s",
+    "compile_time_s": "wall time of the one-off C compile on a cache miss, s",
+    "engine": "the engine that flew it: compiled or python",
+}
+
+#: the metrics that hold a table (a thruster's or a state's entry each), flattened to ``name.member`` in a
+#: campaign's results.csv
+METRIC_TABLES = ("thrust_effort_by_thruster_Ns", "observer_rms_error")
 
 
-__all__ = ["compute_metrics", "effort_metrics", "sonar_metrics"]
+def metric_columns() -> list[str]:
+    """The names a campaign's results.csv row can have for a run's metrics: the scalar metrics, ``supervisor_events``
+    (the events counted) and ``T.*`` for each table T of :data:`METRIC_TABLES`."""
+    return [m for m in METRICS if m not in METRIC_TABLES and m != "events"] + ["supervisor_events"] + \
+        [f"{t}.*" for t in METRIC_TABLES]
 
 
 def _supervision_metrics(metrics: dict, data, cols, supervisor: Supervisor, s: Scenario, dt: float) -> None:

@@ -423,6 +423,38 @@ def _metric_name(v, src, key):
     return v
 
 
+def _check_metric_names(criteria: Mapping, worst_metric, timing, dim_names, src) -> None:
+    """Every name the summary judges or ranks by is a column results.csv will have, and every timing pattern
+    matches a metric (:data:`rovctl.mission.metrics.METRICS`): a misspelt name would otherwise find no value
+    and fail every run, or rank none, after the whole campaign was flown."""
+    import difflib
+
+    from ..mission.metrics import METRICS, metric_columns
+
+    for i, pat in enumerate(timing):
+        if not any(fnmatch.fnmatchcase(m, pat) for m in METRICS):
+            raise InputError(f"{pat!r} matches no metric{_did_you_mean(pat, list(METRICS), difflib)}", src,
+                             f"campaign.timing_metrics[{i}]")
+    columns = metric_columns()
+    known = ["run_id", "seed", *dim_names, "status", "error", *columns]
+    named = [(f"summary.criteria.{m}", m) for m in criteria]
+    if worst_metric is not None:
+        named.append(("summary.worst_metric", worst_metric))
+    for key, name in named:
+        if not any(fnmatch.fnmatchcase(name, c) for c in known) or name.endswith(".*"):
+            raise InputError(f"unknown metric {name!r}{_did_you_mean(name, known, difflib)} (the metrics: "
+                             "rovctl.mission.metrics.METRICS; results.csv's other columns: run_id, seed, the "
+                             "dimensions, status, error)", src, key)
+        if name in METRICS and any(fnmatch.fnmatchcase(name, pat) for pat in timing):
+            raise InputError(f"{name!r} measures the machine: it goes to timings.csv (campaign.timing_metrics), "
+                             "not to results.csv, so no run could be judged or ranked by it", src, key)
+
+
+def _did_you_mean(name: str, candidates, difflib) -> str:
+    close = difflib.get_close_matches(name, [c for c in candidates if not c.endswith(".*")], n=1, cutoff=0.75)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
 #: the ``[campaign]`` table
 CAMPAIGN_TABLE = Schema("campaign", {
     "name": string(None, "shown in the plots and summary.json (default: the file's stem)"),
@@ -481,6 +513,7 @@ def parse_campaign(data: Mapping, source) -> Campaign:
     summ = SUMMARY_TABLE.parse(data.get("summary", {}), src)
     criteria, worst_metric = summ["criteria"], summ["worst_metric"]
     worst_is, n_worst = summ["worst_is"], summ["n_worst"]
+    _check_metric_names(criteria, worst_metric, timing, [d.name for d in dims], src)
     return Campaign(
         name=name,
         source=src,
@@ -735,6 +768,22 @@ def _write_results(path: Path, rows: Mapping[int, Mapping[str, str]], dim_names=
         fh.write("".join(out))
 
 
+def _what_changed(old: Mapping, new: Mapping) -> str:
+    """Which of the fingerprint's settings differ between campaign.json's record ``old`` and ``new``, in words."""
+    changed = [what for key, what in (("seed", "the seed"), ("dimensions", "the dimensions"),
+                                       ("fixed", "the [fixed] overrides"))
+               if json.dumps(old.get(key), sort_keys=True, default=str) != json.dumps(new.get(key), sort_keys=True,
+                                                                                       default=str)]
+    o_camp, o_scen = Path(str(old.get("campaign", ""))), Path(str(old.get("scenario", "")))
+    rel = lambda camp, scen: os.path.relpath(scen, camp.resolve().parent)  # noqa: E731 - as fingerprint() has it
+    if o_scen != Path(new["scenario"]):
+        changed.append(f"the base scenario (was {o_scen})")
+    elif rel(o_camp, o_scen) != rel(Path(new["campaign"]), Path(new["scenario"])):
+        changed.append(f"the campaign file's place beside its base scenario (it was {o_camp}; the record names the "
+                       "scenario relative to the campaign file, so that a project moved as a whole keeps it)")
+    return ", ".join(changed) or "seed, dimensions, fixed overrides or base scenario"
+
+
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with path.open("rb") as fh:
@@ -779,11 +828,8 @@ def _check_fingerprint(campaign: Campaign, out_dir: Path, input_hashes: Mapping[
         raise InputError("written by an older rovctl, which did not record the input files' bytes; use another --out",
                          meta)
     if old_fp != fp:
-        raise InputError(
-            "this folder holds results of a different campaign (seed, dimensions, fixed overrides or "
-            "base scenario changed); use another --out",
-            out_dir,
-        )
+        raise InputError(f"this folder holds results of a different campaign ({_what_changed(old, record)}); "
+                         "use another --out", out_dir)
     base = campaign.source.resolve().parent
     for name, digest in old_files.items():
         path = Path(os.path.normpath(base / name))
