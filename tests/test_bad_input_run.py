@@ -303,6 +303,12 @@ CASES = {
     "plant_dt_tiny": _set_case(["rates.plant_dt=1e-12"], ["rates.plant_dt"], only=SURVEY, child=True),
     "seabed_spacing_tiny": _set_case(["seabed.spacing=1e-5"], ["seabed.spacing"], only=SURVEY),
     "start_below_seabed": _set_case(["initial.eta=[-6.0,0.0,45.0,0.0,0.0,0.0]"], ["initial.eta"], only=SURVEY),
+    # a survey the run could not fly: the camera above its imaging height (survey.toml's 4 m; 0.4 m camera
+    # depth), or a setpoint above the sea surface (the seabed under the default lines is 25.9–34 m deep)
+    "altitude_above_imaging": _set_case(["survey.altitude=5.0"], ["survey.altitude", "4.6 m above the seabed"],
+                                        only=SURVEY),
+    "altitude_above_surface": _set_case(["survey.altitude=100", "survey.max_imaging_height=200"],
+                                        ["survey.altitude", "above the sea surface"], only=SURVEY),
     "set_plant_model_int": _set_case(["plant.model=5"], ["plant.model"]),
     "set_controller_int": _set_case(["controller=1"], ["controller"]),
     "set_without_equals": _set_case(["scenario.duration"], ["scenario.duration"], files=["--set"]),
@@ -372,6 +378,7 @@ def test_run_bad_input_existing_out_untouched(case, tmp_path, capsys):
 # rovctl survey: the same contract (it shares run's arguments)
 
 SURVEY_CASES = ["file_missing", "file_is_folder", "file_invalid_toml", "unknown_key", "start_below_seabed",
+                "altitude_above_imaging", "altitude_above_surface",
                 "seabed_spacing_tiny", "set_plant_model_int", "set_without_equals", "vessel_W_inf", "out_is_file",
                 "out_below_file", "out_unwritable", "save_theta_below_file"]
 

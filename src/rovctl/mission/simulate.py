@@ -139,6 +139,7 @@ def preflight(s: Scenario, world=None) -> list[str]:
     if z0 >= depth0:
         raise InputError(f"the start depth {z0:g} m is at or below the seabed there ({depth0:.2f} m)", s.source,
                          "initial.eta")
+    _check_survey_altitude(s, guidance, seabed)
     notes = []
     pts = np.vstack([g.path_points() for g in (guidance, ilos) if g is not None])
     off = ~np.asarray(seabed.contains(pts[:, 0], pts[:, 1]), bool)
@@ -148,6 +149,28 @@ def preflight(s: Scenario, world=None) -> list[str]:
                      f"({pts[i, 0]:.1f}, {pts[i, 1]:.1f}) m): the true altitude is unknown there and the run "
                      "cannot be complete")
     return notes
+
+
+def _check_survey_altitude(s: Scenario, guidance, seabed) -> None:
+    """A survey altitude the run could not fly, refused before it starts (key ``survey.altitude``): a camera
+    height above ``max_imaging_height`` (no frame would count, so no coverage), or an altitude setpoint above
+    the sea surface where the seabed under the planned path is shallower than it."""
+    sv, camera = s.survey, s.params.camera
+    height = sv.altitude - (0.0 if camera is None else float(camera.position[2]))  # as the lines are planned
+    if height > sv.max_imaging_height:
+        raise InputError(f"{sv.altitude:g} m puts the camera {height:g} m above the seabed, above "
+                         f"max_imaging_height = {sv.max_imaging_height:g} m: no frame would count for coverage",
+                         s.source, "survey.altitude")
+    pts = guidance.path_points()
+    seg = np.diff(pts[:, :2], axis=0)
+    steps = np.maximum(np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / 2.0), 1).astype(int)  # every ≤ 2 m along the path
+    along = np.vstack([pts[:1, :2]] + [pts[i, :2] + np.outer(np.arange(1, n + 1) / n, seg[i])
+                                       for i, n in enumerate(steps)])
+    depth = np.asarray(seabed.depth(along[:, 0], along[:, 1]), float)
+    depth = depth[np.isfinite(depth)]
+    if depth.size and depth.min() <= sv.altitude:
+        raise InputError(f"{sv.altitude:g} m is above the sea surface where the seabed under the planned path is "
+                         f"shallowest ({depth.min():.2f} m deep)", s.source, "survey.altitude")
 
 
 def _extent_text(seabed) -> str:
