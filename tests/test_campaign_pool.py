@@ -107,10 +107,11 @@ def test_validation_on_the_pool_names_the_first_bad_run_as_in_this_process(tmp_p
     assert first >= 130 and len(bad) > 50  # not in the first chunks, and later chunks fail too: the order matters
 
 
-def test_ctrl_c_keeps_the_runs_done_stops_the_workers_and_the_campaign_resumes(tmp_path):
-    """SIGINT to the campaign (Ctrl-C): results.csv holds the runs finished so far, no worker process is left
-    behind, the exit code is 130 with one line, and the same command finishes the rest: the bytes of an
-    uninterrupted campaign."""
+@pytest.mark.parametrize("signame, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_ctrl_c_keeps_the_runs_done_stops_the_workers_and_the_campaign_resumes(tmp_path, signame, code):
+    """SIGINT to the campaign (Ctrl-C), or SIGTERM (a kill, a job scheduler's time limit): results.csv holds the
+    runs finished so far, no worker process is left behind, the exit code is 130 (143) with one line, and the same
+    command finishes the rest: the bytes of an uninterrupted campaign."""
     import signal
     import subprocess
     import sys
@@ -152,12 +153,12 @@ def test_ctrl_c_keeps_the_runs_done_stops_the_workers_and_the_campaign_resumes(t
             time.sleep(0.02)
         children = _children(proc.pid)
         assert len(children) >= 2  # the pool's processes
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(getattr(signal, signame))
         _, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 130 and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert proc.returncode == code and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     time.sleep(0.2)
     assert not any(os.path.exists(f"/proc/{pid}") and _alive(pid) for pid in children)  # none left behind
     n = len(read_results(out / "results.csv")[1])
