@@ -13,6 +13,9 @@ from rovctl import InputError
 from rovctl.plotting import plot_dof_panels
 from rovctl.studies.replay import compare, parse_x0, replay_log, write_replay
 
+#: Minerva's thrusters (models/minerva.toml), the rpm columns of a rovctl log
+RPM_NAMES = ("lateral", "vertical_1", "vertical_2", "port", "starboard")
+
 
 def test_replay_matches_scipy_on_60s_excitation(excitation_log, model):
     """The issue's "done when": a 60 s all-DOF multi-sine log with random sample intervals
@@ -159,6 +162,11 @@ BAD_LOGS = {
     "missing tau column": (lambda d: (("t",) + TAUS[:4] + TAUS[5:] + STATES, np.delete(d, 5, axis=1)),
                            r"column 'tau_M': missing column"),
     "missing t": (lambda d: (("time",) + TAUS + STATES, d), r"column 't': missing column"),
+    # a rovctl log of generalised forces has rpm columns too, all NaN: a lost tau column is named, not the rpm's NaN
+    "missing tau column beside empty rpm columns": (
+        lambda d: (("t",) + TAUS[1:] + tuple(f"rpm_{n}" for n in RPM_NAMES) + STATES,
+                   np.column_stack([d[:, :1], d[:, 2:7], np.full((len(d), len(RPM_NAMES)), np.nan), d[:, 7:]])),
+        r"column 'tau_X': missing column"),
     "non-increasing t": (lambda d: (("t",) + TAUS + STATES, np.vstack([d[:3], d[2:3], d[3:]])),
                          r"row 5: t = 0.2 s does not increase"),
     "NaN in input": (lambda d: (("t",) + TAUS + STATES, _with(d, 3, 2, np.nan)), r"row 5: column 'tau_Y' is nan"),

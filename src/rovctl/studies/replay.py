@@ -200,12 +200,12 @@ def read_log(path_or_table, params, inputs: str = "auto") -> ReplayLog:
     rpm_cols = [f"rpm_{name}" for name in params.thruster_names]
     kind = inputs
     if kind == "auto":
-        if all(c in index for c in TAU_NAMES):
+        # the forces where the log has any of them (a partial set is reported by its missing column, not
+        # replaced by rpm columns that a generalised-force log leaves empty); the rpm where it has no force
+        if any(c in index for c in TAU_NAMES) or not any(c in index for c in rpm_cols):
             kind = "tau"
-        elif any(c in index for c in rpm_cols):
-            kind = "rpm"
         else:
-            kind = "tau"  # report the missing tau column
+            kind = "rpm"
     needed = list(TAU_NAMES) if kind == "tau" else rpm_cols
     for c in needed:
         if c not in index:
