@@ -157,12 +157,16 @@ def run(args) -> int:
         }
     (args.out / "excitation_design.json").write_text(json.dumps(doc, indent=1))
 
-    print(f"{'parameter':<12}" + "".join(f"{labels[k][:30]:>32}" for k in order))
+    # short column headings (the labels, whole, in the legend under the table and in the report)
+    heads = {"schema": "designed", "base": "base", "base_scaled": "base scaled", "full": "designed, all free"}
+    print(f"{'parameter':<12}" + "".join(f"{heads[k]:>32}" for k in order))
     for j, n in enumerate(names):
         print(f"{n:<12}" + "".join(f"{_fmt(out[k].rel_error[j]):>32}" for k in order))
     print(f"{'excited':<12}" + "".join(f"{int(out[k].excited.sum()):>29} / {len(names)}"[-32:] for k in order))
     print(f"{'worst':<12}" + "".join(f"{_fmt(np.nanmax(out[k].rel_error)):>32}" for k in order))
     print(f"{'peak τ/cap':<12}" + "".join(f"{np.max(out[k].peak_tau / cap):>32.3g}" for k in order))
+    for k in order:
+        print(f"{heads[k]}: {labels[k]}")
     print(f"scenario: {scenario_path}")
     print(f"report: {args.out / 'excitation_design.json'}")
     return 0

@@ -48,7 +48,7 @@ def parse_overrides(items, controller=None) -> dict:
     pairs = []
     for item in items:
         if "=" not in item:
-            raise InputError(f"--set needs KEY=VALUE, got {item!r}", key="--set")
+            raise InputError(f"needs KEY=VALUE, got {item!r}", key="--set")
         key, value = item.split("=", 1)
         try:
             val = tomllib.loads(f"v = {value}")["v"]
