@@ -180,7 +180,8 @@ def test_bad_vessel_values_are_one_line_errors(tmp_path, capsys, mutate, key):
 def test_set_plant_model_not_a_path(tmp_path, capsys):
     err = _one_line_error(capsys, ["run", str(ROOT / "scenarios" / "survey.toml"), "--out", str(tmp_path / "o"),
                                    "--set", "plant.model=5"])
-    assert "survey.toml: plant.model: must be a file name" in err
+    # the bad value was typed after --set, not written in survey.toml (tests/test_error_origin.py)
+    assert "error: --set: plant.model: must be a file name" in err and "survey.toml" not in err
 
 
 def test_compare_set_controller_not_a_table(tmp_path, capsys):

@@ -50,6 +50,69 @@ def merge(base: Mapping, overrides: Mapping) -> dict:
     return out
 
 
+class _Overrides(dict):
+    """A table of overrides that knows where its keys were typed (``"--set"``, ``"set"``): errors about a
+    key inside it name that rather than the scenario file (:func:`load_scenario`)."""
+
+    def __init__(self, *args, source: str = "overrides", **kwargs):
+        super().__init__(*args, **kwargs)
+        self.source = source
+
+
+class _Raw(dict):
+    """A scenario's merged tables, with the origin (file, ``--set`` …) of every value in ``origins``:
+    :attr:`Scenario.raw`, so a scenario loaded again from it (overrides on a loaded scenario) still names
+    the file a bad key came from."""
+
+    def __init__(self, *args, origins: Mapping | None = None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.origins = dict(origins or {})
+
+
+def _note_origins(origins: dict, base: Mapping, over: Mapping, label: str, prefix: str = "") -> None:
+    """Record in ``origins`` (dotted key -> label) the values that :func:`merge` of ``over`` onto ``base``
+    takes from ``over``, labelled ``label`` (or the ``source`` of an :class:`_Overrides` table inside it).
+
+    Mirrors :func:`merge`: a table set onto a table merges key by key; any other value replaces whatever
+    was there (so the origins recorded below it are dropped). An empty table is recorded by its own key.
+    """
+    if isinstance(over, _Overrides):
+        label = over.source
+    for k, v in over.items():
+        key = f"{prefix}{k}"
+        old = base.get(k) if isinstance(base, Mapping) else None
+        if isinstance(v, Mapping) and isinstance(old, Mapping):
+            if v:
+                origins.pop(key, None)  # an empty table recorded by its own key is empty no more
+            _note_origins(origins, old, v, label, key + ".")
+            continue
+        if isinstance(base, Mapping) and k in base:  # replaced: what was recorded there is gone
+            for stale in [o for o in origins if o == key or o.startswith(key + ".")]:
+                del origins[stale]
+        if isinstance(v, Mapping) and v:
+            _note_origins(origins, {}, v, label, key + ".")
+        else:
+            origins[key] = v.source if isinstance(v, _Overrides) else label
+
+
+def _origin_of(origins: Mapping, key: str) -> str | None:
+    """Where the value of dotted ``key`` (``"a.b[2].c"``) came from, or None if not one place.
+
+    The key itself, else the nearest enclosing key that was set: a value (a list, say) names its origin;
+    a table names the one origin of every value inside it, or None if they came from several places (or
+    the key is missing there: a required key is missing from the scenario as merged)."""
+    cand = key
+    while cand:
+        if cand in origins:
+            return origins[cand]
+        inside = {o for k, o in origins.items() if k.startswith(cand + ".")}
+        if inside:
+            return inside.pop() if len(inside) == 1 and cand == key else None
+        cut = max(cand.rfind("."), cand.rfind("["))
+        cand = cand[:cut] if cut > 0 else ""
+    return None
+
+
 def dotted_overrides(items, key: str = "--set") -> dict:
     """Dotted scenario keys and their values as the nested overrides :func:`load_scenario` merges.
 
@@ -71,7 +134,7 @@ def dotted_overrides(items, key: str = "--set") -> dict:
         A key that is not a dotted string, has an empty part, or descends into a key that an earlier
         item set to a value.
     """
-    over: dict = {}
+    over: dict = _Overrides(source=key)
     for dotted, val in (items.items() if isinstance(items, Mapping) else items):
         if not isinstance(dotted, str):
             raise InputError(f"keys are dotted strings such as 'current.speed', got {dotted!r}", key=key)
@@ -80,7 +143,7 @@ def dotted_overrides(items, key: str = "--set") -> dict:
             raise InputError(f"bad key {dotted!r}", key=key)
         node = over
         for i, part in enumerate(parts[:-1]):
-            node = node.setdefault(part, {})
+            node = node.setdefault(part, _Overrides(source=key))
             if not isinstance(node, dict):
                 raise InputError(f"{'.'.join(parts[:i + 1])} was set to a value by an earlier {key}, so "
                                  f"{dotted.strip()!r} cannot set a key inside it", key=key)
@@ -534,18 +597,22 @@ class Scenario:
                              _files=self.scenario_files)
 
 
-def _read_with_base(path: Path, _seen=(), _files: list | None = None) -> dict:
+def _read_with_base(path: Path, _seen=(), _files: list | None = None, _origins: dict | None = None) -> dict:
     """A scenario's tables, with ``extends = "other.toml"`` merged underneath (recursively).
 
     A scenario that extends another keeps every table of the other and replaces or merges what it
     sets itself (tables merge key by key, other values replace). Paths stay relative to the file
-    that names them: the extending file must live in the same folder as its base.
+    that names them: the extending file must live in the same folder as its base. ``_origins``
+    receives the file each value comes from (dotted key -> the file's name, as the user would type it:
+    the base's relative to the extending file's folder), for the errors of :func:`load_scenario`.
     """
     raw = read_toml(path)
     if _files is not None:
         _files.append(str(path.resolve()))
     base = raw.pop("extends", None)
     if base is None:
+        if _origins is not None:
+            _note_origins(_origins, {}, raw, str(path))
         return raw
     if not isinstance(base, str):
         raise InputError("must be the path of another scenario file", path, "extends")
@@ -557,7 +624,11 @@ def _read_with_base(path: Path, _seen=(), _files: list | None = None) -> dict:
                          "extends")
     if not base_path.is_file():
         raise InputError(f"base scenario {base!r} not found", path, "extends")
-    return merge(_read_with_base(base_path, _seen + (path.resolve(),), _files), raw)
+    # read by the name the user would give it (the errors name it so); the checks above used the resolved path
+    below = _read_with_base(path.parent / base, _seen + (path.resolve(),), _files, _origins)
+    if _origins is not None:
+        _note_origins(_origins, below, raw, str(path))
+    return merge(below, raw)
 
 
 def _resolve(base: Path, p: str | None) -> str | None:
@@ -571,21 +642,43 @@ def load_scenario(path, overrides: Mapping | None = None, _raw: Mapping | None =
                   _files: tuple | None = None) -> Scenario:
     """Load, merge ``overrides`` onto, and validate a scenario file.
 
+    The tables are merged (the bases it ``extends``, the file, ``overrides``) and checked once; an error
+    names where the offending value was written: the file, the base file it came from, or the ``key`` of
+    :func:`dotted_overrides` (``--set``, ``set``) for a value typed there. The values of a plain
+    ``overrides`` mapping count as the file's.
+
     Raises
     ------
     InputError
-        Naming the file and the dotted key of the first problem.
+        Naming that origin and the dotted key of the first problem.
     """
     path = Path(path)
     scenario_files: list = []
     if _raw is not None:
         raw = dict(_raw)
+        origins = dict(getattr(_raw, "origins", {}))
         scenario_files = list(_files or (str(path.resolve()),))
     else:
-        raw = _read_with_base(path, _files=scenario_files)
+        origins = {}
+        raw = _read_with_base(path, _files=scenario_files, _origins=origins)
     if overrides:
+        # an _Overrides table (dotted_overrides: --set, set=) names itself; the values of a plain mapping
+        # are the loaded file's (a campaign's run, say, whose caller names the run)
+        _note_origins(origins, raw, overrides, str(path))
         raw = merge(raw, overrides)
     src = str(path)
+    try:
+        return _build(path, _Raw(raw, origins=origins), src, scenario_files)
+    except InputError as exc:
+        # checked on the merged tables, named after the file (or --set) the offending value came from
+        where = _origin_of(origins, exc.key) if exc.source == src and exc.key else None
+        if where is None or where == src:
+            raise
+        raise InputError(exc.reason, where, exc.key) from None
+
+
+def _build(path: Path, raw: dict, src: str, scenario_files: list) -> Scenario:
+    """:func:`load_scenario` of the merged tables ``raw``; errors name ``src``."""
     base = path.parent
     top_v = TOP.parse(raw, src, base_dir=base)  # unknown top-level tables; [scenario] … [initial]
     top = Table(raw, src, "")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
@@ -50,9 +51,11 @@ def _matched_pid(scenario_path, over: dict, sc):
     if sc.mrac is None or any(k in own for k in ("omega", "zeta", "controlled_dofs")):
         return sc
     matched = pid_gains_from_mrac(sc.mrac, sc.pid.omega)
-    ctl = dict(over["controller"])
+    ctl = copy.copy(over["controller"])  # copies keep the --set tables' name for their errors
     ctl["pid"] = dict(ctl.get("pid") or {}, **matched)
-    return load_scenario(scenario_path, overrides=dict(over, controller=ctl))
+    over = copy.copy(over)
+    over["controller"] = ctl
+    return load_scenario(scenario_path, overrides=over)
 
 
 def fly_controllers(scenario_path, controllers, overrides=None, progress=False, warn=None, engine="auto",
@@ -72,11 +75,13 @@ def fly_controllers(scenario_path, controllers, overrides=None, progress=False, 
     """
     scenarios = {}
     for name in controllers:
-        over = dict(overrides or {})
+        over = copy.copy(overrides) if overrides else {}  # copies keep the --set tables' name for their errors
         ctl = over.get("controller", {})
         if not isinstance(ctl, dict):
             raise InputError(f"must be a table of controller keys, got {ctl!r}", "--set", "controller")
-        over["controller"] = dict(ctl, type=name)
+        ctl = copy.copy(ctl)
+        ctl["type"] = name
+        over["controller"] = ctl
         scenarios[name] = load_scenario(scenario_path, overrides=over)
         if name == "pid" and pid_gains == "mrac":
             scenarios[name] = _matched_pid(scenario_path, over, scenarios[name])
