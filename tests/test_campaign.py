@@ -232,9 +232,25 @@ def test_a_moved_campaign_file_is_named_as_the_reason(tmp_path):
     moved = tmp_path / "elsewhere" / "c.toml"
     moved.parent.mkdir()
     moved.write_text(path.read_text())
-    with pytest.raises(InputError, match=r"different campaign \(the campaign file's place beside its base scenario "
-                                         r"\(it was .*c"):
+    with pytest.raises(InputError, match=r"different campaign \(the base scenario as named from the campaign file's "
+                                         r"folder: 'scenario.toml', now '../scenario.toml'\)"):
         run_campaign(moved, out, run_fn=cheap_run, workers=0, progress=False)
+
+
+def test_a_run_fn_of_ones_own_judges_by_its_own_metrics(tmp_path):
+    """The summary's names are checked against metrics.json's schema for rovctl's own runs only: a run_fn of the
+    caller's (the public API) may rank and judge by the metrics it returns."""
+    text = CAMPAIGN.format(runs=3)
+    mine = text.replace('criteria = { mission_complete = true, min_altitude_m = { min = 1.0 } }\n'
+                        'worst_metric = "min_altitude_m"', 'criteria = { cost = { max = 2.0 } }\nworst_metric = "cost"')
+    assert mine != text
+    path = _write_campaign(tmp_path, runs=3, text=mine)
+    summary = run_campaign(path, tmp_path / "out", run_fn=lambda p, o, seed: {"cost": float(seed % 4)},
+                           workers=0, progress=False)
+    _, rows = read_results(tmp_path / "out" / "results.csv")
+    assert summary["runs_successful"] == sum(float(r["cost"]) <= 2.0 for r in rows.values())
+    with pytest.raises(InputError, match=r"summary.criteria.cost: unknown metric 'cost'"):
+        run_campaign(path, tmp_path / "out2", workers=0, progress=False)  # rovctl's own runs have no 'cost'
 
 
 BAD = [

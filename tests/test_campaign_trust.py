@@ -342,6 +342,11 @@ BAD_INPUT = [
      "summary.criteria.wall_time_s: 'wall_time_s' measures the machine"),
     ("timing pattern of no metric", _BASE + 'timing_metrics = ["solve_tme_*"]\n', (), None,
      "campaign.timing_metrics[0]: 'solve_tme_*' matches no metric"),
+    ("criterion sent to timings by a pattern", _BASE + 'timing_metrics = ["thrust_*"]\n[summary]\n'
+     'criteria = { "thrust_effort_by_thruster_Ns.lateral" = { max = 1.0 } }\n', (), None,
+     "'thrust_effort_by_thruster_Ns.lateral' measures the machine"),
+    ("a pattern as a criterion", _BASE + '[summary]\ncriteria = { "thrust_effort_by_thruster_Ns.[lp]*" = true }\n',
+     (), None, "unknown metric 'thrust_effort_by_thruster_Ns.[lp]*'"),
 ]
 
 
@@ -411,6 +416,8 @@ def test_every_results_column_a_summary_may_name_is_accepted(tmp_path):
     names = [n for n in flat if not any(fnmatch.fnmatchcase(n, p) for p in campaign_mod._DEFAULT_TIMING)]
     assert "thrust_effort_by_thruster_Ns.lateral" in names and "min_altitude_m" in names
     _check_metric_names({n: True for n in names}, names[0], campaign_mod._DEFAULT_TIMING, [], tmp_path / "c.toml")
+    # timing patterns match the flattened names, table members included
+    _check_metric_names({}, None, ["observer_rms_error.*", "thrust_effort_by_thruster_Ns.lateral"], [], tmp_path)
     assert all(any(fnmatch.fnmatchcase(n, c) for c in metric_columns()) for n in names)
     for path in sorted((ROOT / "campaigns").glob("*.toml")):
         load_campaign(path)

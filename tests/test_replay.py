@@ -409,3 +409,17 @@ def test_comparison_json_names_the_three_figures(tmp_path, model):
     np.testing.assert_array_equal(table[:, 2:], res.prediction[1])  # exact digits
     header = paths["csv"].read_text().splitlines()[0].split(",")
     assert header[13:] == [f"{s}_reset" for s in STATES]
+
+
+def test_a_stray_tau_column_beside_complete_rpm_columns_reads_the_rpm(model, params):
+    """inputs="auto": a log with every thruster's rpm, finite, and one stray force column is read as rpm (the
+    force set is incomplete, the rpm set is whole); with the rpm columns empty (NaN, as a generalised-force log
+    has them) the missing force column is named instead (BAD_LOGS)."""
+    t = np.linspace(0, 1, 11)
+    rpm = {f"rpm_{n}": np.full(11, 300.0) for n in params.thruster_names}
+    x0 = np.zeros(12)
+    stray = replay_log({"t": t, "tau_N": np.full(11, 5.0), **rpm}, model, x0=x0)
+    assert stray.info["input"] == "rpm"
+    np.testing.assert_array_equal(stray.tau, replay_log({"t": t, **rpm}, model, x0=x0).tau)
+    with pytest.raises(InputError, match=r"column 'tau_X': missing column"):
+        replay_log({"t": t, "tau_N": np.full(11, 5.0), **{c: np.full(11, np.nan) for c in rpm}}, model, x0=x0)

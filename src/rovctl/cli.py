@@ -19,6 +19,7 @@ import importlib
 import os
 import signal
 import sys
+import threading
 
 from .errors import InputError
 
@@ -103,9 +104,12 @@ def main(argv=None) -> int:
         os.dup2(devnull, sys.stdout.fileno())
         return 0
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        if previous is not _NOT_SET:
+            signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
     return int(code or 0)
+
+
+_NOT_SET = object()
 
 
 class Terminated(KeyboardInterrupt):
@@ -115,8 +119,11 @@ class Terminated(KeyboardInterrupt):
 
 def _on_sigterm_unwind():
     """Make SIGTERM raise :class:`Terminated` in this process (a process forked from it dies as by default);
-    returns the handler it replaces, or None where none can be set (not the main thread)."""
+    returns the handler it replaces (None: one set outside Python, restored as the default), or ``_NOT_SET``
+    where it set none: not the main thread, or SIGTERM ignored by whoever started this process (kept so)."""
     pid = os.getpid()
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) is signal.SIG_IGN:
+        return _NOT_SET
 
     def handler(signum, frame):
         if os.getpid() != pid:  # a forked worker or writer: the default action, at once
@@ -125,10 +132,7 @@ def _on_sigterm_unwind():
             return
         raise Terminated()
 
-    try:
-        return signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # signals can be set from the main thread only
-        return None
+    return signal.signal(signal.SIGTERM, handler)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -424,10 +424,12 @@ _RING_LOCK = threading.Lock()
 
 def _fork_ring_child(children: list, fd: int, arr: np.ndarray, fmt: str | None, cuts: list, j: int, processes: int,
                      pipes: list, start: int) -> bool:
-    """Fork process ``j`` of the ring (its pid appended to ``children``); False if the fork failed. SIGINT is
-    blocked across the fork, so that an interrupt cannot reach the child before it is inside its ``try`` (where
-    it would run the caller's code on) nor the parent before it has recorded the child."""
-    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if hasattr(signal, "pthread_sigmask") else None
+    """Fork process ``j`` of the ring (its pid appended to ``children``); False if the fork failed. SIGINT and
+    SIGTERM are blocked across the fork, so that an interrupt cannot reach the child before it is inside its
+    ``try`` (where it would run the caller's code on) nor the parent before it has recorded the child; the child
+    dies of SIGTERM at once (the default action, whatever handler the caller set)."""
+    blocked = {signal.SIGINT, signal.SIGTERM}
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, blocked) if hasattr(signal, "pthread_sigmask") else None
     try:
         try:
             pid = os.fork()
@@ -436,6 +438,7 @@ def _fork_ring_child(children: list, fd: int, arr: np.ndarray, fmt: str | None, 
         if pid == 0:  # the child: its chunks of the ring, then leave at once
             code = 1
             try:
+                signal.signal(signal.SIGTERM, signal.SIG_DFL)
                 if mask is not None:
                     signal.pthread_sigmask(signal.SIG_SETMASK, mask)
                 _close_pipes(pipes, keep=(pipes[j - 1][0], pipes[j][1]))

@@ -424,28 +424,34 @@ def _metric_name(v, src, key):
 
 
 def _check_metric_names(criteria: Mapping, worst_metric, timing, dim_names, src) -> None:
-    """Every name the summary judges or ranks by is a column results.csv will have, and every timing pattern
-    matches a metric (:data:`rovctl.mission.metrics.METRICS`): a misspelt name would otherwise find no value
-    and fail every run, or rank none, after the whole campaign was flown."""
+    """Every name the summary judges or ranks rovctl's runs by is a column results.csv will have, and every
+    timing pattern matches a metric (:data:`rovctl.mission.metrics.METRICS`; ``T.member`` for a table T of
+    :data:`~rovctl.mission.metrics.METRIC_TABLES`): a misspelt name would otherwise find no value and fail every
+    run, or rank none, after the whole campaign was flown. Checked by :func:`run_campaign` before any run."""
     import difflib
 
-    from ..mission.metrics import METRICS, metric_columns
+    from ..mission.metrics import METRIC_TABLES, METRICS, metric_columns
+
+    def is_metric(pattern: str) -> bool:  # a pattern of timing_metrics: some metric's flattened name matches it
+        head = pattern.split(".", 1)[0]
+        return any(fnmatch.fnmatchcase(m, pattern) for m in METRICS) or (
+            "." in pattern and any(fnmatch.fnmatchcase(t, head) for t in METRIC_TABLES))
 
     for i, pat in enumerate(timing):
-        if not any(fnmatch.fnmatchcase(m, pat) for m in METRICS):
-            raise InputError(f"{pat!r} matches no metric{_did_you_mean(pat, list(METRICS), difflib)}", src,
+        if not is_metric(pat):
+            raise InputError(f"{pat!r} matches no metric{_did_you_mean(pat, metric_columns(), difflib)}", src,
                              f"campaign.timing_metrics[{i}]")
     columns = metric_columns()
-    known = ["run_id", "seed", *dim_names, "status", "error", *columns]
+    own = ["run_id", "seed", *dim_names, "status", "error"]
     named = [(f"summary.criteria.{m}", m) for m in criteria]
     if worst_metric is not None:
         named.append(("summary.worst_metric", worst_metric))
     for key, name in named:
-        if not any(fnmatch.fnmatchcase(name, c) for c in known) or name.endswith(".*"):
-            raise InputError(f"unknown metric {name!r}{_did_you_mean(name, known, difflib)} (the metrics: "
+        if any(c in name for c in "*?[") or not (name in own or any(fnmatch.fnmatchcase(name, c) for c in columns)):
+            raise InputError(f"unknown metric {name!r}{_did_you_mean(name, own + columns, difflib)} (the metrics: "
                              "rovctl.mission.metrics.METRICS; results.csv's other columns: run_id, seed, the "
                              "dimensions, status, error)", src, key)
-        if name in METRICS and any(fnmatch.fnmatchcase(name, pat) for pat in timing):
+        if name not in own and any(fnmatch.fnmatchcase(name, pat) for pat in timing):
             raise InputError(f"{name!r} measures the machine: it goes to timings.csv (campaign.timing_metrics), "
                              "not to results.csv, so no run could be judged or ranked by it", src, key)
 
@@ -513,7 +519,6 @@ def parse_campaign(data: Mapping, source) -> Campaign:
     summ = SUMMARY_TABLE.parse(data.get("summary", {}), src)
     criteria, worst_metric = summ["criteria"], summ["worst_metric"]
     worst_is, n_worst = summ["worst_is"], summ["n_worst"]
-    _check_metric_names(criteria, worst_metric, timing, [d.name for d in dims], src)
     return Campaign(
         name=name,
         source=src,
@@ -770,17 +775,13 @@ def _write_results(path: Path, rows: Mapping[int, Mapping[str, str]], dim_names=
 
 def _what_changed(old: Mapping, new: Mapping) -> str:
     """Which of the fingerprint's settings differ between campaign.json's record ``old`` and ``new``, in words."""
+    same = lambda key: (json.dumps(old.get(key), sort_keys=True, default=str)  # noqa: E731
+                        == json.dumps(new.get(key), sort_keys=True, default=str))
     changed = [what for key, what in (("seed", "the seed"), ("dimensions", "the dimensions"),
-                                       ("fixed", "the [fixed] overrides"))
-               if json.dumps(old.get(key), sort_keys=True, default=str) != json.dumps(new.get(key), sort_keys=True,
-                                                                                       default=str)]
-    o_camp, o_scen = Path(str(old.get("campaign", ""))), Path(str(old.get("scenario", "")))
-    rel = lambda camp, scen: os.path.relpath(scen, camp.resolve().parent)  # noqa: E731 - as fingerprint() has it
-    if o_scen != Path(new["scenario"]):
-        changed.append(f"the base scenario (was {o_scen})")
-    elif rel(o_camp, o_scen) != rel(Path(new["campaign"]), Path(new["scenario"])):
-        changed.append(f"the campaign file's place beside its base scenario (it was {o_camp}; the record names the "
-                       "scenario relative to the campaign file, so that a project moved as a whole keeps it)")
+                                       ("fixed", "the [fixed] overrides")) if not same(key)]
+    if "scenario_from_campaign" in old and not same("scenario_from_campaign"):
+        changed.append(f"the base scenario as named from the campaign file's folder: "
+                       f"{old['scenario_from_campaign']!r}, now {new['scenario_from_campaign']!r}")
     return ", ".join(changed) or "seed, dimensions, fixed overrides or base scenario"
 
 
@@ -810,6 +811,7 @@ def _check_fingerprint(campaign: Campaign, out_dir: Path, input_hashes: Mapping[
         "fingerprint": fp,
         "campaign": str(campaign.source),
         "scenario": str(campaign.scenario),
+        "scenario_from_campaign": campaign.relative(campaign.scenario),  # what the fingerprint holds
         "seed": campaign.seed,
         "dimensions": [d.to_jsonable() for d in campaign.dimensions],
         "fixed": campaign.fixed,
@@ -920,7 +922,9 @@ def run_campaign(
         raise InputError(f"must be a positive integer, got {max_runs!r}", None, "--runs")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
         raise InputError(f"must be a non-negative integer, got {workers!r}", None, "--workers")
-    if run_fn is None:
+    if run_fn is None:  # rovctl's runs: their metrics are metrics.json's (a run_fn of the caller's has its own)
+        _check_metric_names(campaign.criteria, campaign.worst_metric, campaign.timing_metrics,
+                            list(campaign.dimension_names), campaign.source)
         try:
             check_input_file(campaign.scenario)
         except InputError as exc:
@@ -1051,8 +1055,10 @@ def _run_dask(specs, run_fn, scenario, tag, client, record) -> None:
 
 def _ignore_interrupt() -> None:
     """A worker process's start: Ctrl-C is the campaign's to handle (it keeps the runs done and stops the
-    workers), not a traceback from every worker."""
+    workers), not a traceback from every worker; SIGTERM (the pool's terminate) ends it at once, whatever
+    handler the command set (rovctl.cli)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 class _LocalPool:

@@ -200,12 +200,16 @@ def read_log(path_or_table, params, inputs: str = "auto") -> ReplayLog:
     rpm_cols = [f"rpm_{name}" for name in params.thruster_names]
     kind = inputs
     if kind == "auto":
-        # the forces where the log has any of them (a partial set is reported by its missing column, not
-        # replaced by rpm columns that a generalised-force log leaves empty); the rpm where it has no force
-        if any(c in index for c in TAU_NAMES) or not any(c in index for c in rpm_cols):
+        # the forces where the log has all of them; else the rpm where every thruster's column is there and
+        # finite, or where the log has no force at all (their problem is then the one to report); else the
+        # forces, so that a lost tau column is named (a generalised-force log's rpm columns are all NaN)
+        rpm_ok = all(c in index for c in rpm_cols) and all(np.isfinite(data[:, index[c]]).all() for c in rpm_cols)
+        if all(c in index for c in TAU_NAMES):
             kind = "tau"
-        else:
+        elif rpm_ok or (any(c in index for c in rpm_cols) and not any(c in index for c in TAU_NAMES)):
             kind = "rpm"
+        else:
+            kind = "tau"
     needed = list(TAU_NAMES) if kind == "tau" else rpm_cols
     for c in needed:
         if c not in index:
