@@ -205,3 +205,20 @@ def test_console_script_replay_bad_log(tmp_path, minerva_path):
     assert proc.returncode == 2
     _one_line_error(proc.stderr, needle)
     assert not out.exists()
+
+
+def test_strict_exits_1_when_the_mission_did_not_do_its_job(tmp_path, capsys):
+    """--strict: the exit code follows metrics.json's mission_complete (the results are written either way); a
+    3-s survey flies none of its lines, the thesis simulation all eight waypoints."""
+    import json
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    short = ["run", str(root / "scenarios" / "survey.toml"), "--set", "scenario.duration=3", "--no-plots", "--quiet"]
+    assert main(short + ["--out", str(tmp_path / "lax")]) == 0
+    assert main(short + ["--out", str(tmp_path / "strict"), "--strict"]) == 1
+    assert json.loads((tmp_path / "strict" / "metrics.json").read_text())["mission_complete"] is False
+    assert "mission not complete" in capsys.readouterr().err
+    full = ["run", str(root / "scenarios" / "thesis_simulation.toml"), "--no-plots", "--quiet", "--strict"]
+    assert main(full + ["--out", str(tmp_path / "thesis")]) == 0
+    assert json.loads((tmp_path / "thesis" / "metrics.json").read_text())["mission_complete"] is True

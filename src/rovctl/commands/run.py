@@ -31,6 +31,9 @@ def add_run_arguments(p) -> None:
                    help="write the results only, no plots (Matplotlib is not imported); without it the "
                    "plots are drawn once the results are written")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    p.add_argument("--strict", action="store_true",
+                   help="exit 1 (after writing the results) if the run did not do its job: mission_complete "
+                   "false in metrics.json, for a script or CI to see")
     p.add_argument("--engine", choices=["auto", "python", "compiled"], default="auto",
                    help="auto (default): the compiled engine wherever it applies, else Python; python: the "
                    "runtime objects stepped one by one; compiled: fail with the reason if it does not apply")
@@ -96,4 +99,4 @@ def run(args) -> int:
                          indent=2, default=str))  # NaN as null, as metrics.json has it
         print(f"results: {args.out}")
     report_verdict(args.command, scenario.name, res.metrics)
-    return 0
+    return 1 if args.strict and not res.metrics.get("mission_complete", True) else 0
