@@ -28,22 +28,34 @@ FAMILIES = [
 ]
 
 
-@pytest.mark.parametrize("label, name, over, engine", FAMILIES, ids=[f[0] for f in FAMILIES])
-def test_every_metric_a_run_writes_is_in_the_schema(label, name, over, engine):
-    over = dict(over, scenario={"duration": 3.0})
-    res = run(load_scenario(ROOT / "scenarios" / name, overrides=over), engine=engine or "auto")
-    unknown = sorted(set(res.metrics) - set(METRICS))
+@pytest.fixture(scope="module")
+def flown():
+    """Each family's metrics, flown once (3 s) for both tests below."""
+    cache = {}
+
+    def metrics(label):
+        if label not in cache:
+            _, name, over, engine = next(f for f in FAMILIES if f[0] == label)
+            over = dict(over, scenario={"duration": 3.0})
+            cache[label] = run(load_scenario(ROOT / "scenarios" / name, overrides=over),
+                               engine=engine or "auto").metrics
+        return cache[label]
+
+    return metrics
+
+
+@pytest.mark.parametrize("label", [f[0] for f in FAMILIES])
+def test_every_metric_a_run_writes_is_in_the_schema(flown, label):
+    metrics = flown(label)
+    unknown = sorted(set(metrics) - set(METRICS))
     assert not unknown, f"{label}: metrics missing from rovctl.mission.metrics.METRICS: {unknown}"
-    tables = {k for k, v in res.metrics.items() if isinstance(v, dict)}
+    tables = {k for k, v in metrics.items() if isinstance(v, dict)}
     assert tables <= set(METRIC_TABLES), tables - set(METRIC_TABLES)
 
 
-def test_the_schema_names_nothing_no_run_writes():
+def test_the_schema_names_nothing_no_run_writes(flown):
     """Each name of METRICS is written by some run of the families above (kept in step both ways)."""
-    seen = set()
-    for _, name, over, engine in FAMILIES:
-        over = dict(over, scenario={"duration": 3.0})
-        seen |= set(run(load_scenario(ROOT / "scenarios" / name, overrides=over), engine=engine or "auto").metrics)
+    seen = set().union(*(flown(f[0]) for f in FAMILIES))
     # observer_rms_error is written by the Python engine with the observer in the loop (in FAMILIES); the
     # estimated cross-track only where the survey runs on the estimate
     assert set(METRICS) - seen <= {"cross_track_rms_est_m"}, set(METRICS) - seen

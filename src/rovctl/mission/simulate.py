@@ -155,8 +155,8 @@ def _check_survey_altitude(s: Scenario, guidance, seabed) -> None:
     """A survey altitude the run could not fly, refused before it starts (key ``survey.altitude``): a camera
     height above ``max_imaging_height`` (no frame would count, so no coverage), or an altitude setpoint above
     the sea surface where the seabed under the planned path is shallower than it."""
-    sv, camera = s.survey, s.params.camera
-    height = sv.altitude - (0.0 if camera is None else float(camera.position[2]))  # as the lines are planned
+    sv = s.survey
+    height = sv.camera_height(s.params.camera)  # as the lines are planned
     if height > sv.max_imaging_height:
         raise InputError(f"{sv.altitude:g} m puts the camera {height:g} m above the seabed, above "
                          f"max_imaging_height = {sv.max_imaging_height:g} m: no frame would count for coverage",

@@ -219,6 +219,12 @@ class SurveyConfig:
             d["fov_across_deg"] = math.degrees(self.fov_across)
         return SURVEY.dump(d)
 
+    def camera_height(self, camera=None) -> float:
+        """The camera's height above the seabed at the survey altitude in level flight, m: the altitude less the
+        camera's mounting depth below the vehicle origin (body z); the altitude itself without a camera. It sets
+        the swath the lines are planned with, and whether a frame counts (``max_imaging_height``)."""
+        return self.altitude - (0.0 if camera is None else float(camera.position[2]))
+
     def lines(self, camera=None) -> list[SurveyLine]:
         """The survey's lawn-mower lines, planned with ``fov_across`` or the camera's.
 
@@ -233,9 +239,7 @@ class SurveyConfig:
         fov = self.fov_across if self.fov_across is not None else (None if camera is None else camera.fov_across)
         if fov is None:
             raise InputError("no camera in the vessel file; set fov_across_deg", self.source, "survey.fov_across_deg")
-        # the swath is set by the camera's own height: the vehicle altitude less the camera's
-        # mounting depth below the origin (body z, level flight)
-        height = self.altitude - (0.0 if camera is None else float(camera.position[2]))
+        height = self.camera_height(camera)
         if height <= 0:
             raise InputError(
                 f"the camera sits {camera.position[2]} m below the vehicle origin, at or below the seabed at "

@@ -131,6 +131,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import difflib
 import fnmatch
 import functools
 import hashlib
@@ -428,8 +429,6 @@ def _check_metric_names(criteria: Mapping, worst_metric, timing, dim_names, src)
     timing pattern matches a metric (:data:`rovctl.mission.metrics.METRICS`; ``T.member`` for a table T of
     :data:`~rovctl.mission.metrics.METRIC_TABLES`): a misspelt name would otherwise find no value and fail every
     run, or rank none, after the whole campaign was flown. Checked by :func:`run_campaign` before any run."""
-    import difflib
-
     from ..mission.metrics import METRIC_TABLES, METRICS, metric_columns
 
     def is_metric(pattern: str) -> bool:  # a pattern of timing_metrics: some metric's flattened name matches it
@@ -439,7 +438,7 @@ def _check_metric_names(criteria: Mapping, worst_metric, timing, dim_names, src)
 
     for i, pat in enumerate(timing):
         if not is_metric(pat):
-            raise InputError(f"{pat!r} matches no metric{_did_you_mean(pat, metric_columns(), difflib)}", src,
+            raise InputError(f"{pat!r} matches no metric{_did_you_mean(pat, metric_columns())}", src,
                              f"campaign.timing_metrics[{i}]")
     columns = metric_columns()
     own = ["run_id", "seed", *dim_names, "status", "error"]
@@ -448,7 +447,7 @@ def _check_metric_names(criteria: Mapping, worst_metric, timing, dim_names, src)
         named.append(("summary.worst_metric", worst_metric))
     for key, name in named:
         if any(c in name for c in "*?[") or not (name in own or any(fnmatch.fnmatchcase(name, c) for c in columns)):
-            raise InputError(f"unknown metric {name!r}{_did_you_mean(name, own + columns, difflib)} (the metrics: "
+            raise InputError(f"unknown metric {name!r}{_did_you_mean(name, own + columns)} (the metrics: "
                              "rovctl.mission.metrics.METRICS; results.csv's other columns: run_id, seed, the "
                              "dimensions, status, error)", src, key)
         if name not in own and any(fnmatch.fnmatchcase(name, pat) for pat in timing):
@@ -456,7 +455,7 @@ def _check_metric_names(criteria: Mapping, worst_metric, timing, dim_names, src)
                              "not to results.csv, so no run could be judged or ranked by it", src, key)
 
 
-def _did_you_mean(name: str, candidates, difflib) -> str:
+def _did_you_mean(name: str, candidates) -> str:
     close = difflib.get_close_matches(name, [c for c in candidates if not c.endswith(".*")], n=1, cutoff=0.75)
     return f" (did you mean {close[0]!r}?)" if close else ""
 
@@ -775,8 +774,10 @@ def _write_results(path: Path, rows: Mapping[int, Mapping[str, str]], dim_names=
 
 def _what_changed(old: Mapping, new: Mapping) -> str:
     """Which of the fingerprint's settings differ between campaign.json's record ``old`` and ``new``, in words."""
-    same = lambda key: (json.dumps(old.get(key), sort_keys=True, default=str)  # noqa: E731
-                        == json.dumps(new.get(key), sort_keys=True, default=str))
+    def same(key: str) -> bool:  # compared as campaign.json holds them (lists, not tuples)
+        return json.dumps(old.get(key), sort_keys=True, default=str) == json.dumps(new.get(key), sort_keys=True,
+                                                                                   default=str)
+
     changed = [what for key, what in (("seed", "the seed"), ("dimensions", "the dimensions"),
                                        ("fixed", "the [fixed] overrides")) if not same(key)]
     if "scenario_from_campaign" in old and not same("scenario_from_campaign"):

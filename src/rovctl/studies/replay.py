@@ -203,10 +203,12 @@ def read_log(path_or_table, params, inputs: str = "auto") -> ReplayLog:
         # the forces where the log has all of them; else the rpm where every thruster's column is there and
         # finite, or where the log has no force at all (their problem is then the one to report); else the
         # forces, so that a lost tau column is named (a generalised-force log's rpm columns are all NaN)
-        rpm_ok = all(c in index for c in rpm_cols) and all(np.isfinite(data[:, index[c]]).all() for c in rpm_cols)
+        def rpm_whole() -> bool:
+            return all(c in index for c in rpm_cols) and all(np.isfinite(data[:, index[c]]).all() for c in rpm_cols)
+
         if all(c in index for c in TAU_NAMES):
             kind = "tau"
-        elif rpm_ok or (any(c in index for c in rpm_cols) and not any(c in index for c in TAU_NAMES)):
+        elif (any(c in index for c in rpm_cols) and not any(c in index for c in TAU_NAMES)) or rpm_whole():
             kind = "rpm"
         else:
             kind = "tau"
